@@ -1,0 +1,5 @@
+import sys
+
+from optctl.cli import main
+
+sys.exit(main())

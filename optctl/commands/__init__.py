@@ -1,0 +1,1 @@
+"""One module per ``optctl`` command; keep their top-level imports light."""

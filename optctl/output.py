@@ -1,0 +1,52 @@
+"""How every command and benchmark reports figures: a readable table, then one JSON line.
+
+With ``--json`` the last line of standard output is one JSON object (or list), so scripts
+can take ``tail -n 1``; the human-readable lines always come before it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Mapping
+from typing import Any
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None  # JSON has no inf/nan; null says "not measured / unbounded"
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if hasattr(value, "item") and callable(value.item):  # numpy scalars
+        return _plain(value.item())
+    return value
+
+
+def table(rows: Mapping[str, Any], title: str | None = None) -> str:
+    """Two aligned columns, numbers rounded for a person to read."""
+    width = max((len(k) for k in rows), default=0)
+    lines = [title, "-" * len(title)] if title else []
+    for key, value in rows.items():
+        if isinstance(value, float):
+            text = f"{value:.4g}"
+        elif isinstance(value, list | tuple) and len(value) > 6:
+            text = f"[{len(value)} items]"
+        else:
+            text = str(value)
+        lines.append(f"{key:<{width}}  {text}")
+    return "\n".join(lines)
+
+
+def emit(figures: Any, as_json: bool, text: str | None = None, stream=None) -> None:
+    """Print ``text`` (or a table of ``figures``), then the JSON line if asked."""
+    stream = stream or sys.stdout
+    if text is None and isinstance(figures, Mapping):
+        text = table(figures)
+    if text:
+        print(text, file=stream)
+    if as_json:
+        print(json.dumps(_plain(figures), separators=(",", ":")), file=stream)
+    stream.flush()

@@ -1,0 +1,241 @@
+"""The parameter schema: a robot profile and one section per node (as Nav2 does).
+
+The defaults here are the shipped defaults (DESIGN.md §7: Newman's wheelchair-base robots,
+a SICK LMS291, a 0.05 m C-space grid). ``optctl config`` prints them as YAML; a user's file
+overrides any subset. Bounds are checked on load by :mod:`optctl.config`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from optctl.config import load_file, param
+
+# --------------------------------------------------------------------------- robot profile
+
+
+@dataclass(frozen=True)
+class MountPose:
+    """A sensor's pose in ``base_link``: position (m) and yaw (rad); z/pitch for cameras."""
+
+    x: float = param(0.0, lo=-5.0, hi=5.0)
+    y: float = param(0.0, lo=-5.0, hi=5.0)
+    yaw: float = param(0.0, lo=-2 * math.pi, hi=2 * math.pi)
+    z: float = param(0.0, lo=-1.0, hi=5.0)
+    pitch: float = param(0.0, lo=-math.pi / 2, hi=math.pi / 2)
+
+
+def _sonar_ring(count: int = 8, radius: float = 0.3) -> tuple[MountPose, ...]:
+    """An evenly spaced ring, the front sonar looking along +x."""
+    return tuple(
+        MountPose(x=radius * math.cos(a), y=radius * math.sin(a), yaw=a)
+        for a in (2 * math.pi * i / count for i in range(count))
+    )
+
+
+@dataclass(frozen=True)
+class RobotProfile:
+    """The robot's body and limits; every node reads its limits from here."""
+
+    footprint: tuple[tuple[float, float], ...] = param(
+        ((0.7, 0.3), (-0.3, 0.3), (-0.3, -0.3), (0.7, -0.3)), lo=-5.0, hi=5.0,
+        doc="polygon in base_link, metres (1.0 x 0.6 m wheelchair base, axle at x = 0)")
+    track_width_m: float = param(0.565, lo=0.05, hi=5.0)
+    max_speed_mps: float = param(1.0, lo=0.0, hi=20.0, open_lo=True)
+    max_spin_radps: float = param(1.2, lo=0.0, hi=10.0, open_lo=True)
+    max_accel_mps2: float = param(0.5, lo=0.0, hi=20.0, open_lo=True)
+    max_decel_mps2: float = param(0.5, lo=0.0, hi=20.0, open_lo=True)
+    max_spin_accel_radps2: float = param(1.5, lo=0.0, hi=50.0, open_lo=True)
+    max_jerk_mps3: float = param(2.0, lo=0.0, hi=200.0, open_lo=True)
+    max_lateral_accel_mps2: float = param(0.6, lo=0.0, hi=20.0, open_lo=True)
+    max_wheel_speed_mps: float = param(1.2, lo=0.0, hi=20.0, open_lo=True)
+    lidar_mount: MountPose = param(default_factory=lambda: MountPose(x=0.45, z=0.4))
+    sonar_mounts: tuple[MountPose, ...] = param(default_factory=_sonar_ring)
+    camera_mount: MountPose = param(default_factory=lambda: MountPose(x=0.2, z=1.2,
+                                                                      pitch=0.5))
+    gps_mount: MountPose = param(default_factory=MountPose)
+
+    def __post_init__(self):
+        if len(self.footprint) < 3:
+            raise ValueError("footprint needs at least 3 corners")
+        if self.max_wheel_speed_mps < self.max_speed_mps:
+            raise ValueError("max_wheel_speed_mps must be >= max_speed_mps "
+                             "(a wheel runs at least as fast as the body on a line)")
+
+    @property
+    def inscribed_radius_m(self) -> float:
+        """Distance from base_link to the nearest footprint edge."""
+        return min(_point_segment_distance((0.0, 0.0), a, b) for a, b in self._edges())
+
+    @property
+    def circumscribed_radius_m(self) -> float:
+        return max(math.hypot(x, y) for x, y in self.footprint)
+
+    def _edges(self):
+        pts = self.footprint
+        return [(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
+
+
+def _point_segment_distance(p, a, b) -> float:
+    ax, ay = a
+    bx, by = b
+    dx, dy = bx - ax, by - ay
+    length2 = dx * dx + dy * dy
+    t = 0.0 if length2 == 0 else max(0.0, min(1.0, ((p[0] - ax) * dx + (p[1] - ay) * dy)
+                                              / length2))
+    return math.hypot(p[0] - ax - t * dx, p[1] - ay - t * dy)
+
+
+# --------------------------------------------------------------------------- simulator
+
+
+@dataclass(frozen=True)
+class SimLidarParams:
+    rate_hz: float = param(75.0, lo=0.0, hi=1000.0, open_lo=True)
+    beams: int = param(181, lo=2, hi=10000)
+    fov_rad: float = param(math.pi, lo=0.0, hi=2 * math.pi, open_lo=True)
+    range_min_m: float = param(0.05, lo=0.0, hi=10.0)
+    range_max_m: float = param(80.0, lo=0.1, hi=1000.0)
+    range_noise_m: float = param(0.01, lo=0.0, hi=1.0)
+
+
+@dataclass(frozen=True)
+class SimSonarParams:
+    rate_hz: float = param(10.0, lo=0.0, hi=100.0, open_lo=True)
+    beam_width_rad: float = param(0.4, lo=0.0, hi=math.pi, open_lo=True)
+    range_min_m: float = param(0.1, lo=0.0, hi=5.0)
+    range_max_m: float = param(5.0, lo=0.1, hi=50.0)
+    range_noise_m: float = param(0.02, lo=0.0, hi=1.0)
+
+
+@dataclass(frozen=True)
+class SimGpsParams:
+    rate_hz: float = param(1.0, lo=0.0, hi=20.0, open_lo=True)
+    noise_m: float = param(1.0, lo=0.0, hi=100.0, doc="white noise per axis, 1 sigma")
+    bias_m: float = param(0.3, lo=0.0, hi=100.0, doc="slow random-walk bias, 1 sigma")
+    bias_time_constant_s: float = param(60.0, lo=0.0, hi=1e6, open_lo=True)
+    dropout_probability: float = param(0.0, lo=0.0, hi=1.0)
+    datum_latitude_deg: float = param(41.5045, lo=-90.0, hi=90.0)
+    datum_longitude_deg: float = param(-81.6087, lo=-180.0, hi=180.0)
+
+
+@dataclass(frozen=True)
+class SimOdometryParams:
+    rate_hz: float = param(50.0, lo=0.0, hi=1000.0, open_lo=True)
+    wheel_noise: float = param(0.01, lo=0.0, hi=1.0, doc="relative wheel-speed noise")
+    gyro_noise_radps: float = param(0.005, lo=0.0, hi=1.0)
+    gyro_bias_radps: float = param(0.002, lo=-1.0, hi=1.0)
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """The simulated robot and world (``robot_io.sim``)."""
+
+    physics_rate_hz: float = param(100.0, lo=1.0, hi=10000.0)
+    actuator_lag_s: float = param(0.1, lo=0.0, hi=5.0, doc="first-order wheel-speed lag")
+    wheel_slip_noise: float = param(0.005, lo=0.0, hi=1.0,
+                                    doc="relative noise of true wheel speed")
+    lidar: SimLidarParams = param(default_factory=SimLidarParams)
+    sonar: SimSonarParams = param(default_factory=SimSonarParams)
+    gps: SimGpsParams = param(default_factory=SimGpsParams)
+    odometry: SimOdometryParams = param(default_factory=SimOdometryParams)
+
+
+# --------------------------------------------------------------------------- nodes
+
+
+@dataclass(frozen=True)
+class GoalPublisherParams:
+    rate_hz: float = param(5.0, lo=0.0, hi=100.0, open_lo=True)
+    tolerance_m: float = param(0.3, lo=0.0, hi=100.0, open_lo=True)
+    heading_tolerance_rad: float = param(0.1, lo=0.0, hi=math.pi, open_lo=True)
+
+
+@dataclass(frozen=True)
+class PoseEstimatorParams:
+    rate_hz: float = param(50.0, lo=0.0, hi=1000.0, open_lo=True)
+    gps_gate_chi2: float = param(13.8, lo=0.0, hi=1e6, open_lo=True,
+                                 doc="Mahalanobis gate on 2 dof (13.8 = 99.9 %)")
+    wheel_speed_sigma_mps: float = param(0.02, lo=0.0, hi=10.0, open_lo=True)
+    gyro_sigma_radps: float = param(0.01, lo=0.0, hi=10.0, open_lo=True)
+    gyro_bias_walk_radps: float = param(1e-4, lo=0.0, hi=1.0)
+    gps_sigma_m: float = param(1.0, lo=0.0, hi=1000.0, open_lo=True)
+
+
+@dataclass(frozen=True)
+class GridParams:
+    """Shared by the mappers: the world-frame C-space grid."""
+
+    resolution_m: float = param(0.05, lo=0.005, hi=5.0)
+    initial_size_m: float = param(40.0, lo=1.0, hi=10000.0)
+    inflation_m: float = param(0.3, lo=0.0, hi=10.0, doc="cost fall-off beyond the "
+                                                            "inscribed radius")
+    full_map_rate_hz: float = param(2.0, lo=0.0, hi=100.0, open_lo=True)
+
+
+@dataclass(frozen=True)
+class LidarMapperParams:
+    grid: GridParams = param(default_factory=GridParams)
+    log_odds_hit: float = param(0.85, lo=0.0, hi=10.0)
+    log_odds_miss: float = param(-0.4, lo=-10.0, hi=0.0)
+    log_odds_min: float = param(-2.0, lo=-50.0, hi=0.0)
+    log_odds_max: float = param(3.5, lo=0.0, hi=50.0)
+    no_return_clear_m: float = param(8.0, lo=0.0, hi=1000.0)
+    decay_per_s: float = param(0.05, lo=0.0, hi=100.0, doc="forgetting toward unknown")
+
+
+@dataclass(frozen=True)
+class SonarMapperParams:
+    grid: GridParams = param(default_factory=GridParams)
+    beam_width_rad: float = param(0.4, lo=0.0, hi=math.pi, open_lo=True)
+    range_uncertainty_m: float = param(0.05, lo=0.0, hi=5.0)
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    unknown_is_free: bool = param(True)
+    goal_tolerance_m: float = param(0.0, lo=0.0, hi=100.0,
+                                    doc="move a blocked goal to the nearest free pose "
+                                        "within this distance (0: report it instead)")
+    min_turn_radius_m: float = param(0.5, lo=0.0, hi=100.0)
+
+
+@dataclass(frozen=True)
+class CrawlerParams:
+    rate_hz: float = param(50.0, lo=10.0, hi=1000.0)
+
+
+@dataclass(frozen=True)
+class SpeedProfilerParams:
+    rate_hz: float = param(50.0, lo=1.0, hi=1000.0)
+    obstacle_margin_m: float = param(0.3, lo=0.0, hi=100.0)
+
+
+@dataclass(frozen=True)
+class SteeringParams:
+    rate_hz: float = param(50.0, lo=1.0, hi=1000.0)
+    controller: str = param("mpc", choices=("mpc", "linear", "pure_pursuit"))
+    horizon_steps: int = param(20, lo=1, hi=500)
+    horizon_dt_s: float = param(0.05, lo=0.001, hi=1.0)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration file: one section per node plus the robot profile."""
+
+    robot: RobotProfile = param(default_factory=RobotProfile)
+    sim: SimParams = param(default_factory=SimParams)
+    goal_publisher: GoalPublisherParams = param(default_factory=GoalPublisherParams)
+    pose_estimator: PoseEstimatorParams = param(default_factory=PoseEstimatorParams)
+    lidar_mapper: LidarMapperParams = param(default_factory=LidarMapperParams)
+    sonar_mapper: SonarMapperParams = param(default_factory=SonarMapperParams)
+    planner: PlannerParams = param(default_factory=PlannerParams)
+    crawler: CrawlerParams = param(default_factory=CrawlerParams)
+    speed_profiler: SpeedProfilerParams = param(default_factory=SpeedProfilerParams)
+    steering: SteeringParams = param(default_factory=SteeringParams)
+
+
+def load_config(path=None) -> Config:
+    """The shipped defaults, overridden by the YAML file at ``path`` if given."""
+    return Config() if path is None else load_file(path, Config, base=Config())

@@ -1,0 +1,36 @@
+"""Shared fixtures. Real recordings come from ../shared/data (or $OPTCTL_DATA), never copies."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from optctl.bus import Bus
+from optctl.params import Config
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def data_root() -> Path:
+    return Path(os.environ.get("OPTCTL_DATA", REPO.parent / "shared" / "data"))
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """The folder of real recordings and benchmark sets; skips the test when it is absent."""
+    root = data_root()
+    if not (root / "README.md").is_file():
+        pytest.skip(f"real data not found at {root} (set OPTCTL_DATA to its folder)")
+    return root
+
+
+@pytest.fixture
+def bus() -> Bus:
+    return Bus()
+
+
+@pytest.fixture(scope="session")
+def config() -> Config:
+    return Config()
