@@ -128,12 +128,16 @@ class SimExecutor:
         raise RuntimeError("on-message nodes kept triggering each other at one instant")
 
     def run_until(self, end_s: float, until: Callable[[], bool] | None = None) -> float:
-        """Advance the clock to ``end_s`` (or until ``until()`` is true or ``stop()``)."""
+        """Step everything due before ``end_s``, then set the clock to ``end_s``.
+
+        Stops early when ``until()`` turns true or ``stop()`` is called. Activations at
+        exactly ``end_s`` belong to the next call, so consecutive calls never step twice.
+        """
         end_ns = int(round(end_s * NS))
         self._stop = False
         self._drain_messages()
         heap = self._heap
-        while heap and heap[0][0] <= end_ns and not self._stop:
+        while heap and heap[0][0] < end_ns and not self._stop:
             t_ns, order, k = heapq.heappop(heap)
             self._now_ns = t_ns
             self._step(order)
