@@ -64,6 +64,7 @@ class Bus:
         self._callbacks: dict[str, list[Callable[[Any], None]]] = {}
         self._latched: dict[str, Any] = {}
         self._latched_topics: set[str] = set()
+        self._taps: list[Callable[[str, Any], None]] = []
         self.counts: dict[str, int] = {}
         self.clock = clock
 
@@ -86,6 +87,10 @@ class Bus:
         if topic in self._latched:
             callback(self._latched[topic])
 
+    def tap(self, callback: Callable[[str, Any], None]) -> None:
+        """Call ``callback(topic, message)`` on every publish to any topic (a recorder)."""
+        self._taps.append(callback)
+
     def publish(self, topic: str, message: Any) -> None:
         if topic in self._latched_topics:
             self._latched[topic] = message
@@ -95,6 +100,8 @@ class Bus:
             sub.deliver(message, now)
         for callback in self._callbacks.get(topic, ()):
             callback(message)
+        for tap in self._taps:
+            tap(topic, message)
 
     def topics(self) -> list[str]:
         return sorted(set(self._subscriptions) | set(self.counts))

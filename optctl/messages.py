@@ -182,6 +182,9 @@ class GpsFix:
     hdop: float = 1.0
     satellites: int = 0
     position_variance_m2: float = 1.0
+    utc_time_s: float = math.nan  # receiver's UTC time (Unix seconds); NaN before a date
+    ground_speed_mps: float = math.nan  # speed over ground (RMC/VTG); NaN when unknown
+    track_rad: float = math.nan  # course over ground, clockwise from true north (NMEA)
 
 
 @dataclass(frozen=True, slots=True)

@@ -107,6 +107,7 @@ class SimSonarParams:
     range_min_m: float = param(0.1, lo=0.0, hi=5.0)
     range_max_m: float = param(5.0, lo=0.1, hi=50.0)
     range_noise_m: float = param(0.02, lo=0.0, hi=1.0)
+    rays_per_cone: int = param(7, lo=1, hi=101, doc="rays cast across each sonar's cone")
 
 
 @dataclass(frozen=True)
@@ -115,7 +116,9 @@ class SimGpsParams:
     noise_m: float = param(1.0, lo=0.0, hi=100.0, doc="white noise per axis, 1 sigma")
     bias_m: float = param(0.3, lo=0.0, hi=100.0, doc="slow random-walk bias, 1 sigma")
     bias_time_constant_s: float = param(60.0, lo=0.0, hi=1e6, open_lo=True)
-    dropout_probability: float = param(0.0, lo=0.0, hi=1.0)
+    dropout_probability: float = param(0.0, lo=0.0, hi=1.0,
+                                       doc="chance per fix that an outage starts")
+    dropout_duration_s: float = param(3.0, lo=0.0, hi=1e4, doc="no fixes for this long")
     datum_latitude_deg: float = param(41.5045, lo=-90.0, hi=90.0)
     datum_longitude_deg: float = param(-81.6087, lo=-180.0, hi=180.0)
 
@@ -161,6 +164,25 @@ class PoseEstimatorParams:
     gyro_sigma_radps: float = param(0.01, lo=0.0, hi=10.0, open_lo=True)
     gyro_bias_walk_radps: float = param(1e-4, lo=0.0, hi=1.0)
     gps_sigma_m: float = param(1.0, lo=0.0, hi=1000.0, open_lo=True)
+    wheel_spin_sigma_radps: float = param(0.05, lo=0.0, hi=10.0, open_lo=True,
+                                          doc="yaw rate from the wheels (slip, scrub)")
+    accel_sigma_mps2: float = param(1.0, lo=0.0, hi=100.0, open_lo=True,
+                                    doc="process noise of speed (constant-velocity model)")
+    spin_accel_sigma_radps3: float = param(2.0, lo=0.0, hi=100.0, open_lo=True,
+                                           doc="process noise of spin, rad/s per sqrt(s)")
+    initial_x_m: float = param(0.0, lo=-1e7, hi=1e7)
+    initial_y_m: float = param(0.0, lo=-1e7, hi=1e7)
+    initial_psi_rad: float = param(0.0, lo=-2 * math.pi, hi=2 * math.pi)
+    initial_position_sigma_m: float = param(0.1, lo=0.0, hi=1e4, open_lo=True)
+    initial_psi_sigma_rad: float = param(0.05, lo=0.0, hi=10.0, open_lo=True)
+    datum_latitude_deg: float | None = param(None, lo=-90.0, hi=90.0,
+                                             doc="local ENU origin; None: the first fix")
+    datum_longitude_deg: float | None = param(None, lo=-180.0, hi=180.0)
+    gate_reset_count: int = param(10, lo=1, hi=100000,
+                                  doc="after this many gated fixes in a row, accept the "
+                                      "next one (GPS was right, dead reckoning drifted)")
+    max_odom_gap_s: float = param(1.0, lo=0.0, hi=100.0, open_lo=True,
+                                  doc="a longer gap is not integrated as one step")
 
 
 @dataclass(frozen=True)
@@ -172,6 +194,21 @@ class GridParams:
     inflation_m: float = param(0.3, lo=0.0, hi=10.0, doc="cost fall-off beyond the "
                                                             "inscribed radius")
     full_map_rate_hz: float = param(2.0, lo=0.0, hi=100.0, open_lo=True)
+    updates_rate_hz: float = param(20.0, lo=0.0, hi=1000.0, open_lo=True,
+                                   doc="changed tiles published in between full maps")
+    cost_scaling_per_m: float = param(10.0, lo=0.0, hi=1000.0,
+                                      doc="exp fall-off of cost beyond the inscribed radius")
+    growth_margin_m: float = param(10.0, lo=0.0, hi=1000.0,
+                                   doc="extra room added when the grid grows")
+    occupied_above: float = param(0.5, lo=0.0, hi=50.0, doc="log-odds of an occupied cell")
+    free_below: float = param(-0.2, lo=-50.0, hi=0.0, doc="log-odds of a free cell")
+    decay_interval_s: float = param(0.25, lo=0.0, hi=100.0, open_lo=True,
+                                    doc="forgetting is applied in steps this long")
+    pose_max_age_s: float = param(0.1, lo=0.0, hi=10.0,
+                                  doc="a reading whose nearest pose is further off is "
+                                      "rejected")
+    pose_wait_s: float = param(0.05, lo=0.0, hi=10.0,
+                               doc="how long a reading waits for a pose after its stamp")
 
 
 @dataclass(frozen=True)
@@ -183,6 +220,9 @@ class LidarMapperParams:
     log_odds_max: float = param(3.5, lo=0.0, hi=50.0)
     no_return_clear_m: float = param(8.0, lo=0.0, hi=1000.0)
     decay_per_s: float = param(0.05, lo=0.0, hi=100.0, doc="forgetting toward unknown")
+    max_range_m: float = param(40.0, lo=0.1, hi=1000.0,
+                               doc="returns further away clear only, like no-return")
+    expected_beams: int = param(0, lo=0, hi=100000, doc="0: any beam count")
 
 
 @dataclass(frozen=True)
@@ -190,6 +230,11 @@ class SonarMapperParams:
     grid: GridParams = param(default_factory=GridParams)
     beam_width_rad: float = param(0.4, lo=0.0, hi=math.pi, open_lo=True)
     range_uncertainty_m: float = param(0.05, lo=0.0, hi=5.0)
+    log_odds_hit: float = param(0.6, lo=0.0, hi=10.0, doc="spread over the arc's cells")
+    log_odds_miss: float = param(-0.2, lo=-10.0, hi=0.0)
+    log_odds_min: float = param(-2.0, lo=-50.0, hi=0.0)
+    log_odds_max: float = param(3.5, lo=0.0, hi=50.0)
+    decay_per_s: float = param(0.05, lo=0.0, hi=100.0, doc="forgetting toward unknown")
 
 
 @dataclass(frozen=True)
@@ -221,6 +266,48 @@ class SteeringParams:
 
 
 @dataclass(frozen=True)
+class DriversParams:
+    """Which backend feeds each sensor topic (``robot_io.drivers``), and the devices' settings.
+
+    ``sim`` uses the simulator, ``replay`` a recorded log, ``hardware`` a serial device,
+    ``none`` leaves the topic to someone else (another process, a bag player).
+    """
+
+    lidar: str = param("sim", choices=("sim", "replay", "hardware", "none"))
+    gps: str = param("sim", choices=("sim", "replay", "hardware", "none"))
+    odometry: str = param("sim", choices=("sim", "replay", "hardware", "none"))
+    camera: str = param("sim", choices=("sim", "none"))
+    replay_log: str = param("", doc="laser/odometry log for replay (URG-04LX .dat, CARMEN)")
+    replay_format: str = param("auto", choices=("auto", "urg04lx", "carmen"),
+                               doc="auto: from the file extension")
+    gps_log: str = param("", doc="NMEA-0183 text log for the gps replay backend")
+    replay_rate_hz: float = param(100.0, lo=0.0, hi=10000.0, open_lo=True,
+                                  doc="replay nodes step at this rate and publish every "
+                                      "record whose stamp is due")
+    lidar_model: str = param("LDROBOT-LD06", choices=("LDROBOT-LD06", "LDROBOT-LD19",
+                                                      "LDROBOT-LD14P", "LDROBOT-STL19P"))
+    lidar_port: str = param("/dev/ttyUSB0")
+    lidar_baud: int = param(230400, lo=1200, hi=4000000)
+    lidar_range_min_m: float = param(0.02, lo=0.0, hi=10.0)
+    lidar_range_max_m: float = param(12.0, lo=0.1, hi=1000.0)
+    lidar_beams: int = param(360, lo=16, hi=10000, doc="bins per revolution in the scan")
+    gps_port: str = param("/dev/ttyACM0")
+    gps_baud: int = param(9600, lo=1200, hi=4000000)
+    gps_uere_m: float = param(3.0, lo=0.0, hi=100.0, open_lo=True,
+                              doc="user equivalent range error; variance = (HDOP * UERE)^2")
+    base_port: str = param("/dev/ttyACM1", doc="RoboClaw (Basicmicro packet serial)")
+    base_baud: int = param(38400, lo=1200, hi=4000000)
+    base_address: int = param(128, lo=128, hi=135)
+    base_counts_per_m: float = param(4000.0, lo=1.0, hi=1e9,
+                                     doc="encoder counts per metre of wheel travel")
+    base_rate_hz: float = param(50.0, lo=1.0, hi=1000.0)
+    deadman_s: float = param(0.25, lo=0.0, hi=10.0, open_lo=True,
+                             doc="no cmd_vel for this long: wheels stop")
+    read_timeout_s: float = param(0.05, lo=0.0, hi=5.0, open_lo=True)
+    reconnect_interval_s: float = param(1.0, lo=0.01, hi=60.0)
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration file: one section per node plus the robot profile."""
 
@@ -234,6 +321,7 @@ class Config:
     crawler: CrawlerParams = param(default_factory=CrawlerParams)
     speed_profiler: SpeedProfilerParams = param(default_factory=SpeedProfilerParams)
     steering: SteeringParams = param(default_factory=SteeringParams)
+    drivers: DriversParams = param(default_factory=DriversParams)
 
 
 def load_config(path=None) -> Config:

@@ -1,0 +1,145 @@
+"""A log-odds occupancy grid in world coordinates that grows when the robot leaves it.
+
+Cells hold clamped log-odds (0 = unknown) as float32, row = +y, col = +x, and
+``origin_x``/``origin_y`` is the world corner of cell (0, 0), as in ``CSpaceGrid``. A cell
+is *occupied* above ``occupied_above``, *free* below ``free_below`` and unknown between.
+The grid is split into square tiles of ``TILE`` cells; the kernels flag the tiles in which
+a cell changed state, which is all the incremental C-space and the tile publisher need.
+Growth pads whole tiles, so tile boundaries stay fixed in the world.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from perception import raycast
+
+TILE_SHIFT = 5
+TILE = 1 << TILE_SHIFT  # 32 cells: 1.6 m at 0.05 m
+
+
+@dataclass(frozen=True)
+class LogOddsModel:
+    """The update constants; the mappers fill it from their params section."""
+
+    hit: float = 0.85
+    miss: float = -0.4
+    lo: float = -2.0
+    hi: float = 3.5
+    occupied_above: float = 0.5
+    free_below: float = -0.2
+
+
+class LogOddsGrid:
+    """Clamped log-odds cells with per-tile change flags."""
+
+    def __init__(self, resolution_m: float, center_x: float, center_y: float, size_m: float,
+                 model: LogOddsModel | None = None):
+        if not resolution_m > 0:
+            raise ValueError(f"resolution must be > 0, got {resolution_m}")
+        self.resolution_m = float(resolution_m)
+        self.model = model or LogOddsModel()
+        tiles = max(1, math.ceil(size_m / (resolution_m * TILE)))
+        half = tiles * TILE * resolution_m / 2
+        self.origin_x = math.floor((center_x - half) / (resolution_m * TILE)) * resolution_m \
+            * TILE
+        self.origin_y = math.floor((center_y - half) / (resolution_m * TILE)) * resolution_m \
+            * TILE
+        self.logodds = np.zeros((tiles * TILE, tiles * TILE), dtype=np.float32)
+        self.mark = np.zeros(self.logodds.shape, dtype=np.int32)
+        self.flags = np.zeros((tiles, tiles), dtype=np.uint8)
+        self._stamp = 0
+        self.grown = 0  # how many times the grid grew
+
+    # -- geometry ---------------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.logodds.shape
+
+    def to_cells(self, x, y):
+        """World metres to fractional cell coordinates (col, row)."""
+        inv = 1.0 / self.resolution_m
+        return (np.asarray(x) - self.origin_x) * inv, (np.asarray(y) - self.origin_y) * inv
+
+    def ensure_contains(self, x_min: float, y_min: float, x_max: float, y_max: float,
+                        margin_m: float = 5.0) -> bool:
+        """Grow (by whole tiles, plus ``margin_m``) so the box lies inside; True if it grew."""
+        res, h, w = self.resolution_m, *self.logodds.shape
+        tile_m = res * TILE
+        left = max(0, math.ceil((self.origin_x - x_min + margin_m) / tile_m)) \
+            if x_min < self.origin_x else 0
+        bottom = max(0, math.ceil((self.origin_y - y_min + margin_m) / tile_m)) \
+            if y_min < self.origin_y else 0
+        right = max(0, math.ceil((x_max - (self.origin_x + w * res) + margin_m) / tile_m)) \
+            if x_max >= self.origin_x + w * res else 0
+        top = max(0, math.ceil((y_max - (self.origin_y + h * res) + margin_m) / tile_m)) \
+            if y_max >= self.origin_y + h * res else 0
+        if not (left or bottom or right or top):
+            return False
+        pad = ((bottom * TILE, top * TILE), (left * TILE, right * TILE))
+        self.logodds = np.pad(self.logodds, pad)
+        self.mark = np.pad(self.mark, pad)
+        self.flags = np.pad(self.flags, ((bottom, top), (left, right)))
+        self.origin_x -= left * tile_m
+        self.origin_y -= bottom * tile_m
+        self.grown += 1
+        return True
+
+    # -- updates ----------------------------------------------------------------------------
+    def _next_stamp(self) -> int:
+        self._stamp += 1
+        if self._stamp >= 2**31 - 1:
+            self.mark[:] = 0
+            self._stamp = 1
+        return self._stamp
+
+    def integrate(self, sensor_x: float, sensor_y: float, end_x: np.ndarray,
+                  end_y: np.ndarray, hit: np.ndarray) -> int:
+        """One scan from the sensor at world (x, y) to beam ends; ``hit`` marks returns.
+
+        The caller grows the grid first (``ensure_contains``); rays are cut at its edge.
+        Returns the number of cell updates.
+        """
+        m = self.model
+        sx, sy = self.to_cells(sensor_x, sensor_y)
+        ex, ey = self.to_cells(end_x, end_y)
+        return raycast.integrate_beams(
+            self.logodds, self.mark, self.flags, TILE_SHIFT, self._next_stamp(),
+            float(sx), float(sy), np.ascontiguousarray(ex, dtype=np.float64),
+            np.ascontiguousarray(ey, dtype=np.float64), np.ascontiguousarray(hit, dtype=bool),
+            m.hit, m.miss, m.lo, m.hi, m.occupied_above, m.free_below)
+
+    def apply(self, rows: np.ndarray, cols: np.ndarray, deltas: np.ndarray) -> int:
+        """Add log-odds ``deltas`` to cells, each at most once per call, first entry wins."""
+        m = self.model
+        return raycast.apply_cells(
+            self.logodds, self.mark, self.flags, TILE_SHIFT, self._next_stamp(),
+            np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(cols, np.int64),
+            np.ascontiguousarray(deltas, dtype=np.float32), m.lo, m.hi, m.occupied_above,
+            m.free_below)
+
+    def decay(self, amount: float) -> int:
+        """Forget: every cell moves ``amount`` log-odds toward unknown."""
+        if amount <= 0:
+            return 0
+        m = self.model
+        return raycast.decay_cells(self.logodds, self.flags, TILE_SHIFT, np.float32(amount),
+                                   m.occupied_above, m.free_below)
+
+    # -- views ------------------------------------------------------------------------------
+    def occupied(self) -> np.ndarray:
+        return self.logodds > self.model.occupied_above
+
+    def known(self) -> np.ndarray:
+        lo = self.logodds
+        return (lo > self.model.occupied_above) | (lo < self.model.free_below)
+
+    def probability_image(self) -> np.ndarray:
+        """uint8 picture, 255 = free, 0 = occupied, 128 = unknown, row 0 at the top (+y up)."""
+        p = 1.0 / (1.0 + np.exp(self.logodds.astype(np.float32)))
+        img = (p * 255).astype(np.uint8)
+        img[self.logodds == 0] = 128
+        return img[::-1]

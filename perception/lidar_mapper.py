@@ -1,0 +1,114 @@
+"""The LIDAR mapper: ``scan`` + ``pose_actual`` -> ``cspace/lidar`` (and ``/updates``).
+
+``LidarMapper`` is the algorithm without the bus: a log-odds grid in world coordinates
+(free along each beam, occupied at the return, clamped), grown when a scan reaches past
+its edge, and its incremental C-space. Beams are sorted into three kinds:
+
+- a return in [range_min, min(range_max, max_range_m)]: free along the beam, hit at the end;
+- no return (+inf or beyond range_max, or a return beyond ``max_range_m``): free up to
+  ``no_return_clear_m``, nothing marked;
+- unusable (NaN, negative, -inf, below range_min): skipped and counted in ``bad_beams``.
+
+A scan with an impossible geometry (no beams, a non-finite or zero increment, a span over
+a full turn, or a beam count other than ``expected_beams`` when that is set) or a NaN pose
+is rejected whole, so bad input never reaches the grid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from optctl.messages import LaserScan
+from optctl.params import LidarMapperParams, RobotProfile
+from perception.grid import LogOddsModel
+from perception.mapper_base import GridMapperNode, build_grid, sensor_pose
+
+
+def lidar_model(params: LidarMapperParams) -> LogOddsModel:
+    g = params.grid
+    return LogOddsModel(params.log_odds_hit, params.log_odds_miss, params.log_odds_min,
+                        params.log_odds_max, g.occupied_above, g.free_below)
+
+
+def check_geometry(scan: LaserScan, expected_beams: int = 0) -> str | None:
+    """Why the scan's beams cannot be placed, or None."""
+    n = len(scan.ranges)
+    if n == 0:
+        return "no_beams"
+    if expected_beams and n != expected_beams:
+        return "beam_count"
+    inc, a0 = scan.angle_increment, scan.angle_min
+    if not (math.isfinite(inc) and math.isfinite(a0) and inc != 0.0):
+        return "bad_geometry"
+    if abs(inc) * (n - 1) > 2 * math.pi + 1e-6:
+        return "beam_count"  # more beams than the angles can hold
+    if not (math.isfinite(scan.range_max) and scan.range_max > 0 and scan.range_min >= 0):
+        return "bad_geometry"
+    return None
+
+
+class LidarMapper:
+    """Log-odds grid + C-space built from laser scans with known sensor poses."""
+
+    def __init__(self, params: LidarMapperParams, robot: RobotProfile,
+                 center: tuple[float, float] = (0.0, 0.0)):
+        self.params = params
+        self.mount = robot.lidar_mount
+        self.grid, self.cspace = build_grid(params.grid, lidar_model(params), robot, center)
+        self.bad_beams = 0
+        self.scans = 0
+
+    def integrate(self, scan: LaserScan, pose: tuple[float, float, float],
+                  mount=None) -> str | None:
+        """Add one scan taken with the robot at ``pose``; returns a rejection reason or None.
+
+        ``mount`` overrides the profile's lidar mount (log replay gives the laser's pose).
+        """
+        reason = check_geometry(scan, self.params.expected_beams)
+        if reason:
+            return reason
+        if not all(math.isfinite(v) for v in pose):
+            return "bad_pose"
+        sx, sy, syaw = sensor_pose(*pose, self.mount if mount is None else mount)
+        p = self.params
+        r = scan.ranges.astype(np.float64)
+        with np.errstate(invalid="ignore"):
+            bad = np.isnan(r) | (r < max(scan.range_min, 0.0))
+            no_return = ~bad & ((r > scan.range_max) | (r > p.max_range_m))
+        hit = ~(bad | no_return)
+        self.bad_beams += int(np.count_nonzero(bad))
+        use = ~bad
+        if not use.any():
+            self.scans += 1
+            return None
+        length = np.where(no_return, min(p.no_return_clear_m, p.max_range_m), r)[use]
+        angles = syaw + scan.angle_min + scan.angle_increment * np.nonzero(use)[0]
+        ex = sx + length * np.cos(angles)
+        ey = sy + length * np.sin(angles)
+        self.grid.ensure_contains(min(ex.min(), sx), min(ey.min(), sy), max(ex.max(), sx),
+                                  max(ey.max(), sy), p.grid.growth_margin_m)
+        self.grid.integrate(sx, sy, ex, ey, hit[use])
+        self.scans += 1
+        return None
+
+
+class LidarMapperNode(GridMapperNode):
+    """Seed node "LIDAR mapper": integrates every scan, publishes the C-space."""
+
+    def __init__(self, params: LidarMapperParams, robot: RobotProfile, *,
+                 scan_topic: str = "scan", pose_topic: str = "pose_actual",
+                 map_topic: str = "cspace/lidar", name: str = "lidar_mapper"):
+        super().__init__(name, params.grid, params.decay_per_s, scan_topic, 20, pose_topic,
+                         map_topic)
+        self.mapper = LidarMapper(params, robot)
+        self.grid = self.mapper.grid
+        self.cspace = self.mapper.cspace
+
+    def integrate(self, scan: LaserScan, pose) -> str | None:
+        return self.mapper.integrate(scan, pose)
+
+    @property
+    def bad_beams(self) -> int:
+        return self.mapper.bad_beams

@@ -1,0 +1,169 @@
+"""The beam-integration kernels of the log-odds grid (numba; numpy cannot walk rays).
+
+Every kernel updates a cell at most once per call, the way Cartographer's update marker
+does: hits are applied first and a ray's free-space update skips any cell already updated
+in the same call. Without it, a wall seen at a grazing angle would be cleared by the many
+beams that cross its cells before they end further along it, and cells near the sensor
+would be hammered by every beam. Each kernel records, per tile of the grid, whether a cell
+changed state (unknown / free / occupied) and whether occupancy itself changed, so the
+C-space can be refreshed only where it must.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+#: bits of the per-tile flags
+OCCUPANCY_CHANGED = np.uint8(1)
+STATE_CHANGED = np.uint8(2)
+
+
+@njit(cache=True, inline="always")
+def _state(value, occupied_above, free_below):
+    if value > occupied_above:
+        return 2
+    if value < free_below:
+        return 0
+    return 1
+
+
+@njit(cache=True, inline="always")
+def _update(logodds, flags, shift, row, col, delta, lo, hi, occupied_above, free_below):
+    old = logodds[row, col]
+    new = old + delta
+    if new > hi:
+        new = hi
+    elif new < lo:
+        new = lo
+    logodds[row, col] = new
+    before = _state(old, occupied_above, free_below)
+    after = _state(new, occupied_above, free_below)
+    if before != after:
+        bits = STATE_CHANGED
+        if before == 2 or after == 2:
+            bits |= OCCUPANCY_CHANGED
+        flags[row >> shift, col >> shift] |= bits
+
+
+@njit(cache=True)
+def integrate_beams(logodds, mark, flags, shift, stamp, sx, sy, ex, ey, hit,
+                    l_hit, l_miss, lo, hi, occupied_above, free_below):
+    """Integrate one scan; coordinates are in cells from the grid's origin corner.
+
+    ``(sx, sy)`` is the sensor, ``ex, ey`` the beam ends; ``hit[i]`` marks a return (the
+    end cell is occupied) as opposed to a no-return beam (free all the way, end included).
+    ``mark`` holds the id of the last call that touched a cell; ``stamp`` is this call's.
+    Returns the number of cell updates.
+    """
+    h, w = logodds.shape
+    n = ex.shape[0]
+    updates = 0
+    for i in range(n):
+        if not hit[i]:
+            continue
+        col = int(np.floor(ex[i]))
+        row = int(np.floor(ey[i]))
+        if 0 <= row < h and 0 <= col < w and mark[row, col] != stamp:
+            mark[row, col] = stamp
+            _update(logodds, flags, shift, row, col, l_hit, lo, hi, occupied_above,
+                    free_below)
+            updates += 1
+    c0 = int(np.floor(sx))
+    r0 = int(np.floor(sy))
+    for i in range(n):
+        c1 = int(np.floor(ex[i]))
+        r1 = int(np.floor(ey[i]))
+        dc = abs(c1 - c0)
+        dr = abs(r1 - r0)
+        step_c = 1 if c1 > c0 else -1
+        step_r = 1 if r1 > r0 else -1
+        steps = max(dc, dr)
+        if hit[i]:
+            steps -= 1  # the end cell got the hit
+        col = c0
+        row = r0
+        err = dc - dr
+        for _ in range(steps + 1):
+            if row < 0 or row >= h or col < 0 or col >= w:
+                break
+            if mark[row, col] != stamp:
+                mark[row, col] = stamp
+                _update(logodds, flags, shift, row, col, l_miss, lo, hi, occupied_above,
+                        free_below)
+                updates += 1
+            e2 = 2 * err
+            if e2 > -dr:
+                err -= dr
+                col += step_c
+            if e2 < dc:
+                err += dc
+                row += step_r
+    return updates
+
+
+@njit(cache=True)
+def apply_cells(logodds, mark, flags, shift, stamp, rows, cols, deltas, lo, hi,
+                occupied_above, free_below):
+    """Add ``deltas`` to cells in order, each cell at most once per ``stamp`` (sonar cones:
+    the caller lists the arc's hits before the cone's free cells)."""
+    h, w = logodds.shape
+    updates = 0
+    for i in range(rows.shape[0]):
+        row = rows[i]
+        col = cols[i]
+        if 0 <= row < h and 0 <= col < w and mark[row, col] != stamp:
+            mark[row, col] = stamp
+            _update(logodds, flags, shift, row, col, deltas[i], lo, hi, occupied_above,
+                    free_below)
+            updates += 1
+    return updates
+
+
+@njit(cache=True)
+def decay_cells(logodds, flags, shift, amount, occupied_above, free_below):
+    """Move every cell ``amount`` toward 0 (unknown), flagging tiles whose cells change
+    state. Returns the number of cells that changed state."""
+    h, w = logodds.shape
+    changed = 0
+    for row in range(h):
+        for col in range(w):
+            old = logodds[row, col]
+            if old == 0.0:
+                continue
+            if old > 0.0:
+                new = old - amount if old > amount else 0.0
+            else:
+                new = old + amount if -old > amount else 0.0
+            logodds[row, col] = new
+            before = _state(old, occupied_above, free_below)
+            after = _state(new, occupied_above, free_below)
+            if before != after:
+                bits = STATE_CHANGED
+                if before == 2:
+                    bits |= OCCUPANCY_CHANGED
+                flags[row >> shift, col >> shift] |= bits
+                changed += 1
+    return changed
+
+
+def bresenham_cells(c0: int, r0: int, c1: int, r1: int) -> list[tuple[int, int]]:
+    """The cells of a line from (c0, r0) to (c1, r1), both included: the plain Python
+    algorithm the naive integrator of the benchmark uses."""
+    cells = []
+    dc, dr = abs(c1 - c0), abs(r1 - r0)
+    step_c = 1 if c1 > c0 else -1
+    step_r = 1 if r1 > r0 else -1
+    err = dc - dr
+    col, row = c0, r0
+    while True:
+        cells.append((col, row))
+        if col == c1 and row == r1:
+            return cells
+        e2 = 2 * err
+        if e2 > -dr:
+            err -= dr
+            col += step_c
+        if e2 < dc:
+            err += dc
+            row += step_r

@@ -1,0 +1,312 @@
+"""Path segment geometry (DESIGN.md §4) on :class:`optctl.messages.PathSegment`.
+
+LINE: ``ref`` is the start, ``init_tan_angle`` the heading. ARC: ``ref`` is the circle's
+centre, radius 1/|curvature|, curvature > 0 turns left, ``init_tan_angle`` is the heading at
+the arc's start. SPIN_IN_PLACE: ``ref`` is the pivot, ``length`` the turn in radians, the
+sign of ``curvature`` its direction. Poses come straight from the distance along a segment
+(no integration), so the crawler has no drift and can re-enter a replaced path anywhere.
+
+Every function takes plain segments; ``s`` may be a scalar or an array and is clamped to
+``[0, length]`` so a follower past the end holds the final pose.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from optctl.errors import UserError
+from optctl.messages import PathList, PathSegment, SegType
+
+#: continuity tolerances between consecutive segments (DESIGN.md §4, issue 4)
+GAP_TOLERANCE_M = 1e-3
+GAP_TOLERANCE_RAD = 1e-3
+#: metres of position a radian of heading counts as when locating a pose on a path; small,
+#: so position decides and heading only breaks ties (at a spin's pivot, at crossings)
+HEADING_WEIGHT_M_PER_RAD = 0.1
+
+
+class DiscontinuousPathError(UserError):
+    """Segment ``index`` does not start where segment ``index - 1`` ends."""
+
+    def __init__(self, index: int, gap_m: float, gap_rad: float):
+        self.index = index
+        self.gap_m = gap_m
+        self.gap_rad = gap_rad
+        super().__init__(
+            f"path is discontinuous at segment {index}: it starts {gap_m:.4g} m and "
+            f"{gap_rad:.4g} rad away from the end of segment {index - 1} (tolerance "
+            f"{GAP_TOLERANCE_M:g} m, {GAP_TOLERANCE_RAD:g} rad)")
+
+
+class InvalidSegmentError(UserError):
+    """Segment ``index`` is malformed on its own (type, length, curvature or limits)."""
+
+    def __init__(self, index: int, reason: str):
+        self.index = index
+        super().__init__(f"segment {index} is invalid: {reason}")
+
+
+@dataclass(frozen=True, slots=True)
+class SegmentLimits:
+    """The limits every segment carries: m/s, rad/s, m/s²."""
+
+    max_speed: float
+    max_spin: float
+    max_accel: float
+    max_decel: float
+
+    @classmethod
+    def from_profile(cls, profile) -> SegmentLimits:
+        """The robot's own limits (a :class:`optctl.params.RobotProfile`)."""
+        return cls(profile.max_speed_mps, profile.max_spin_radps, profile.max_accel_mps2,
+                   profile.max_decel_mps2)
+
+    def scaled(self, speed_factor: float) -> SegmentLimits:
+        """Speed and spin reduced by ``speed_factor`` (near obstacles); accelerations kept."""
+        return SegmentLimits(self.max_speed * speed_factor, self.max_spin * speed_factor,
+                             self.max_accel, self.max_decel)
+
+
+def wrap_angle(angle):
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
+
+
+# --------------------------------------------------------------------------- constructors
+
+
+def _segment(seg_type, ref_x, ref_y, psi, length, curvature, limits) -> PathSegment:
+    return PathSegment(SegType(seg_type), float(ref_x), float(ref_y),
+                       float(wrap_angle(psi)), float(length), float(curvature),
+                       limits.max_speed, limits.max_spin, limits.max_accel, limits.max_decel)
+
+
+def line(x: float, y: float, psi: float, length: float, limits: SegmentLimits) -> PathSegment:
+    """A straight line from (x, y) along heading ``psi``."""
+    return _segment(SegType.LINE, x, y, psi, length, 0.0, limits)
+
+
+def line_between(x0: float, y0: float, x1: float, y1: float,
+                 limits: SegmentLimits) -> PathSegment:
+    return line(x0, y0, math.atan2(y1 - y0, x1 - x0), math.hypot(x1 - x0, y1 - y0), limits)
+
+
+def arc(x: float, y: float, psi: float, curvature: float, length: float,
+        limits: SegmentLimits) -> PathSegment:
+    """An arc starting at pose (x, y, psi); curvature > 0 turns left. ``ref`` = centre."""
+    if curvature == 0 or not math.isfinite(curvature):
+        raise ValueError(f"an arc needs a finite non-zero curvature, got {curvature}")
+    radius = 1.0 / curvature  # signed: the centre is on the left for a left turn
+    return _segment(SegType.ARC, x - radius * math.sin(psi), y + radius * math.cos(psi), psi,
+                    length, curvature, limits)
+
+
+def spin(x: float, y: float, psi: float, turn_rad: float, limits: SegmentLimits) -> PathSegment:
+    """A turn in place of ``turn_rad`` (signed, > 0 counter-clockwise) from heading ``psi``."""
+    return _segment(SegType.SPIN_IN_PLACE, x, y, psi, abs(turn_rad),
+                    1.0 if turn_rad >= 0 else -1.0, limits)
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def _clamp(seg: PathSegment, s):
+    return np.clip(np.asarray(s, dtype=float), 0.0, seg.length)
+
+
+def pose_at(seg: PathSegment, s):
+    """(x, y, psi) at distance ``s`` (radians turned on a spin); vectorised over ``s``."""
+    s = _clamp(seg, s)
+    psi0 = seg.init_tan_angle
+    if seg.seg_type == SegType.LINE:
+        c, si = math.cos(psi0), math.sin(psi0)
+        return seg.ref_x + s * c, seg.ref_y + s * si, np.full_like(s, wrap_angle(psi0))
+    if seg.seg_type == SegType.ARC:
+        k = seg.curvature
+        psi = psi0 + k * s
+        return (seg.ref_x + np.sin(psi) / k, seg.ref_y - np.cos(psi) / k, wrap_angle(psi))
+    if seg.seg_type == SegType.SPIN_IN_PLACE:
+        psi = psi0 + math.copysign(1.0, seg.curvature) * s
+        return np.full_like(s, seg.ref_x), np.full_like(s, seg.ref_y), wrap_angle(psi)
+    raise InvalidSegmentError(-1, f"unknown segment type {seg.seg_type!r}")
+
+
+def start_pose(seg: PathSegment) -> tuple[float, float, float]:
+    return tuple(float(v) for v in pose_at(seg, 0.0))
+
+
+def end_pose(seg: PathSegment) -> tuple[float, float, float]:
+    return tuple(float(v) for v in pose_at(seg, seg.length))
+
+
+def curvature_at(seg: PathSegment, s=0.0):
+    """Path curvature (1/m); on a spin, the direction sign (+1 CCW, -1 CW)."""
+    return np.full_like(np.asarray(s, dtype=float), seg.curvature) if np.ndim(s) else \
+        seg.curvature
+
+
+def travel_m(seg: PathSegment) -> float:
+    """Metres driven along the segment (a spin drives none)."""
+    return 0.0 if seg.seg_type == SegType.SPIN_IN_PLACE else seg.length
+
+
+def sample(seg: PathSegment, spacing_m: float, radius_m: float = 1.0) -> np.ndarray:
+    """(N, 3) poses from start to end, at most ``spacing_m`` apart.
+
+    On a spin the step is in radians such that a point ``radius_m`` from the pivot (the
+    footprint's farthest corner) moves at most ``spacing_m``.
+    """
+    if not spacing_m > 0:
+        raise ValueError(f"spacing must be > 0, got {spacing_m}")
+    extent = seg.length * (radius_m if seg.seg_type == SegType.SPIN_IN_PLACE else 1.0)
+    n = max(1, math.ceil(extent / spacing_m - 1e-12))
+    return np.column_stack(pose_at(seg, np.linspace(0.0, seg.length, n + 1)))
+
+
+def sample_path(segments: Sequence[PathSegment], spacing_m: float,
+                radius_m: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Poses along the whole path and the segment index of each (shared ends kept once)."""
+    parts, index = [], []
+    for i, seg in enumerate(segments):
+        pts = sample(seg, spacing_m, radius_m)
+        if i:
+            pts = pts[1:]
+        parts.append(pts)
+        index.append(np.full(len(pts), i))
+    if not parts:
+        return np.zeros((0, 3)), np.zeros(0, dtype=int)
+    return np.concatenate(parts), np.concatenate(index)
+
+
+def path_length_m(segments: Iterable[PathSegment]) -> float:
+    """Metres driven along the path (spins count zero)."""
+    return float(sum(travel_m(seg) for seg in segments))
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _check_segment(i: int, seg: PathSegment) -> None:
+    try:
+        kind = SegType(seg.seg_type)
+    except ValueError:
+        raise InvalidSegmentError(i, f"unknown segment type {seg.seg_type!r}") from None
+    numbers = (seg.ref_x, seg.ref_y, seg.init_tan_angle, seg.length, seg.curvature)
+    if not all(math.isfinite(v) for v in numbers):
+        raise InvalidSegmentError(i, "geometry is not finite")
+    if seg.length < 0:
+        raise InvalidSegmentError(i, f"length {seg.length} < 0")
+    if kind != SegType.LINE and seg.curvature == 0:
+        raise InvalidSegmentError(i, f"{kind.name} needs a non-zero curvature")
+    for name in ("max_speed", "max_spin", "max_accel", "max_decel"):
+        value = getattr(seg, name)
+        if not (math.isfinite(value) and value > 0):
+            raise InvalidSegmentError(i, f"{name} must be finite and > 0, got {value}")
+
+
+def validate(segments: Iterable[PathSegment]) -> tuple[PathSegment, ...]:
+    """The segments as a tuple, after checking each and their continuity (1 mm, 1 mrad)."""
+    path = tuple(segments)
+    for i, seg in enumerate(path):
+        _check_segment(i, seg)
+        if i:
+            x0, y0, psi0 = end_pose(path[i - 1])
+            x1, y1, psi1 = start_pose(seg)
+            gap_m = math.hypot(x1 - x0, y1 - y0)
+            gap_rad = abs(float(wrap_angle(psi1 - psi0)))
+            if gap_m > GAP_TOLERANCE_M or gap_rad > GAP_TOLERANCE_RAD:
+                raise DiscontinuousPathError(i, gap_m, gap_rad)
+    return path
+
+
+def concatenate(*parts: Iterable[PathSegment]) -> tuple[PathSegment, ...]:
+    """One validated path from several pieces."""
+    return validate(seg for part in parts for seg in part)
+
+
+def to_path_list(segments: Iterable[PathSegment], stamp: float, path_id: int,
+                 goal_id: int = 0) -> PathList:
+    return PathList(float(stamp), int(path_id), validate(segments), int(goal_id))
+
+
+def from_path_list(message: PathList) -> tuple[PathSegment, ...]:
+    return validate(message.segments)
+
+
+# --------------------------------------------------------------------------- locating
+
+
+def _candidates(seg: PathSegment, x: float, y: float, psi: float) -> np.ndarray:
+    """Distances along ``seg`` where the nearest point may lie (ends and the projection)."""
+    if seg.seg_type == SegType.LINE:
+        c, si = math.cos(seg.init_tan_angle), math.sin(seg.init_tan_angle)
+        proj = (x - seg.ref_x) * c + (y - seg.ref_y) * si
+    elif seg.seg_type == SegType.ARC:
+        k = seg.curvature
+        phi0 = seg.init_tan_angle - math.copysign(math.pi / 2, k)  # angle of start on circle
+        phi = math.atan2(y - seg.ref_y, x - seg.ref_x)
+        proj = float(wrap_angle((phi - phi0) * math.copysign(1.0, k)) % (2 * math.pi)) / abs(k)
+    else:
+        proj = float(wrap_angle((psi - seg.init_tan_angle) * math.copysign(1.0, seg.curvature))
+                     % (2 * math.pi))
+    return np.array([0.0, seg.length, min(max(proj, 0.0), seg.length)])
+
+
+def nearest_location(segments: Sequence[PathSegment], x: float, y: float,
+                     psi: float) -> tuple[int, float]:
+    """(segment index, s) of the path point nearest the pose (x, y, psi).
+
+    Position decides; heading (weighted by :data:`HEADING_WEIGHT_M_PER_RAD`) breaks ties,
+    e.g. how far a spin has turned at its pivot. Ties go to the earlier segment.
+    """
+    if not segments:
+        raise ValueError("nearest_location on an empty path")
+    best = (math.inf, 0, 0.0)
+    for i, seg in enumerate(segments):
+        s = _candidates(seg, x, y, psi)
+        px, py, ppsi = pose_at(seg, s)
+        cost = np.hypot(px - x, py - y) + HEADING_WEIGHT_M_PER_RAD * np.abs(
+            wrap_angle(ppsi - psi))
+        j = int(np.argmin(cost))
+        if cost[j] < best[0] - 1e-12:
+            best = (float(cost[j]), i, float(s[j]))
+    return best[1], best[2]
+
+
+# --------------------------------------------------------------------------- splitting
+
+
+def _shortened(seg: PathSegment, length: float) -> PathSegment:
+    return PathSegment(seg.seg_type, seg.ref_x, seg.ref_y, seg.init_tan_angle, float(length),
+                       seg.curvature, seg.max_speed, seg.max_spin, seg.max_accel,
+                       seg.max_decel)
+
+
+def truncate(segments: Sequence[PathSegment], index: int, s: float) -> tuple[PathSegment, ...]:
+    """The path up to distance ``s`` along segment ``index`` (what has been or will be done)."""
+    seg = segments[index]
+    s = min(max(float(s), 0.0), seg.length)
+    head = tuple(segments[:index])
+    return head + ((_shortened(seg, s),) if s > 0 else ())
+
+
+def remainder(segments: Sequence[PathSegment], index: int, s: float) -> tuple[PathSegment, ...]:
+    """The path from distance ``s`` along segment ``index`` to its end."""
+    seg = segments[index]
+    s = min(max(float(s), 0.0), seg.length)
+    rest = tuple(segments[index + 1:])
+    if seg.length - s <= 0:
+        return rest
+    x, y, psi = (float(v) for v in pose_at(seg, s))
+    if seg.seg_type == SegType.LINE:
+        first = PathSegment(seg.seg_type, x, y, seg.init_tan_angle, seg.length - s, 0.0,
+                            seg.max_speed, seg.max_spin, seg.max_accel, seg.max_decel)
+    else:  # arcs keep their centre, spins their pivot; only the start heading moves
+        first = PathSegment(seg.seg_type, seg.ref_x, seg.ref_y, psi, seg.length - s,
+                            seg.curvature, seg.max_speed, seg.max_spin, seg.max_accel,
+                            seg.max_decel)
+    return (first,) + rest

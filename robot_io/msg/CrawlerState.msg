@@ -1,0 +1,14 @@
+# The path crawler's desired state (Newman's crawler_des_state).
+std_msgs/Header header
+uint32 path_id
+uint32 seg_index
+# metres along lines and arcs, radians on spins
+float64 lseg_des
+float64 x_des
+float64 y_des
+float64 psi_des
+float64 rho_des
+uint8 seg_type
+float64 speed_des
+bool done
+float64 remaining_m

@@ -1,0 +1,7 @@
+# What the base controller reports: cumulative wheel travel, wheel speeds and the yaw gyro.
+std_msgs/Header header
+float64 left_distance_m
+float64 right_distance_m
+float64 left_speed_mps
+float64 right_speed_mps
+float64 gyro_z

@@ -1,0 +1,225 @@
+"""The simulated differential-drive base: a plain model and the physics node around it.
+
+:class:`DiffDriveModel` (no bus, importable by closed-loop control tests) turns a (speed,
+spin) command into wheel-speed commands, clips them to the wheel limit (both wheels scaled
+together, so the turn radius is kept), passes them through a first-order actuator lag and
+the wheels' acceleration limits, multiplies the true wheel speeds by seeded noise (slip)
+and integrates the pose exactly along the arc the wheels drive in each step.
+
+:class:`SimRobot` is the node: it reads ``cmd_vel``, steps the model at the physics rate,
+stops the robot at the first contact of its real footprint with the world (it never
+passes through), counts contacts and publishes ``sim/ground_truth``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from optctl.messages import GroundTruth, VelocityCommand
+from optctl.node import Node
+from optctl.params import RobotProfile, SimParams
+from robot_io.sim.world import World, footprint_polygon
+
+DEADMAN_S = 0.25  # a command older than this stops the wheels (a lost link must not run on)
+
+
+@dataclass(frozen=True, slots=True)
+class DiffDriveState:
+    """True state: pose (m, rad), body ground speed/spin, wheel speeds and cumulative wheel
+    rotation in metres (what encoders count; slip makes the ground travel differ)."""
+
+    x: float = 0.0
+    y: float = 0.0
+    psi: float = 0.0
+    left_speed_mps: float = 0.0
+    right_speed_mps: float = 0.0
+    left_distance_m: float = 0.0
+    right_distance_m: float = 0.0
+    speed: float = 0.0
+    spin: float = 0.0
+
+
+def arc_pose(x: float, y: float, psi: float, speed: float, spin: float,
+             dt: float) -> tuple[float, float, float]:
+    """Pose after ``dt`` at constant (speed, spin): the exact circular arc (or line)."""
+    dpsi = spin * dt
+    if abs(dpsi) < 1e-9:  # a straight line; the arc formula's error here is O(dpsi^2)
+        mid = psi + 0.5 * dpsi
+        return x + speed * dt * math.cos(mid), y + speed * dt * math.sin(mid), psi + dpsi
+    r = speed / spin
+    return (x + r * (math.sin(psi + dpsi) - math.sin(psi)),
+            y - r * (math.cos(psi + dpsi) - math.cos(psi)), psi + dpsi)
+
+
+class DiffDriveModel:
+    """Differential-drive kinematics with actuator lag, acceleration limits and slip noise.
+
+    ``lag_s`` is the wheels' first-order time constant (0: none); ``wheel_accel_mps2`` is
+    each wheel's acceleration limit, by default the profile's linear limit plus the wheel
+    acceleration its spin-acceleration limit needs (``max_spin_accel * track / 2``), so
+    anything the profile allows the plant can do (``math.inf``: no limit).
+    ``wheel_noise`` is the relative 1-sigma noise of the true wheel speeds (0: exact).
+    """
+
+    def __init__(self, profile: RobotProfile, lag_s: float = 0.1, wheel_noise: float = 0.0,
+                 rng: np.random.Generator | None = None, wheel_accel_mps2: float | None = None,
+                 state: DiffDriveState | None = None):
+        self.profile = profile
+        self.track_m = profile.track_width_m
+        self.wheel_limit_mps = profile.max_wheel_speed_mps
+        self.lag_s = float(lag_s)
+        self.wheel_noise = float(wheel_noise)
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        half_track = profile.track_width_m / 2
+        if wheel_accel_mps2 is None:
+            wheel_accel_mps2 = (max(profile.max_accel_mps2, profile.max_decel_mps2)
+                                + profile.max_spin_accel_radps2 * half_track)
+        self.wheel_accel_mps2 = float(wheel_accel_mps2)
+        self.state = state if state is not None else DiffDriveState()
+        self.time_s = 0.0
+        self.last_motion = (0.0, 0.0)  # mean (speed, spin) over the last proposed step
+
+    def reset(self, x: float, y: float, psi: float) -> DiffDriveState:
+        """Put the robot at rest at (x, y, psi); wheel travel restarts from zero."""
+        self.state = DiffDriveState(x=x, y=y, psi=psi)
+        return self.state
+
+    def wheel_commands(self, speed_cmd: float, spin_cmd: float) -> tuple[float, float]:
+        """(left, right) wheel speeds for a body command, scaled into the wheel limit."""
+        half = self.track_m / 2
+        left, right = speed_cmd - spin_cmd * half, speed_cmd + spin_cmd * half
+        peak = max(abs(left), abs(right))
+        if peak > self.wheel_limit_mps:
+            scale = self.wheel_limit_mps / peak
+            left, right = left * scale, right * scale
+        return left, right
+
+    def _wheel(self, current: float, target: float, dt: float) -> float:
+        if self.lag_s > 0:
+            target = target + (current - target) * math.exp(-dt / self.lag_s)
+        step = self.wheel_accel_mps2 * dt
+        return current + min(max(target - current, -step), step)
+
+    def propose(self, dt: float, speed_cmd: float, spin_cmd: float) -> DiffDriveState:
+        """The state after ``dt`` under a command, without committing it (draws noise)."""
+        s = self.state
+        left_cmd, right_cmd = self.wheel_commands(speed_cmd, spin_cmd)
+        left = self._wheel(s.left_speed_mps, left_cmd, dt)
+        right = self._wheel(s.right_speed_mps, right_cmd, dt)
+        slip_left = slip_right = 1.0
+        if self.wheel_noise > 0:
+            noise = self.rng.standard_normal(2) * self.wheel_noise
+            slip_left, slip_right = 1.0 + noise[0], 1.0 + noise[1]
+        # the wheels ramp linearly over the step; their mean ground speed drives the arc
+        mean_left = 0.5 * (s.left_speed_mps + left) * slip_left
+        mean_right = 0.5 * (s.right_speed_mps + right) * slip_right
+        speed = 0.5 * (mean_left + mean_right)
+        spin = (mean_right - mean_left) / self.track_m
+        self.last_motion = (speed, spin)
+        x, y, psi = arc_pose(s.x, s.y, s.psi, speed, spin, dt)
+        return DiffDriveState(
+            x=x, y=y, psi=math.remainder(psi, 2 * math.pi),
+            left_speed_mps=left, right_speed_mps=right,
+            left_distance_m=s.left_distance_m + 0.5 * (s.left_speed_mps + left) * dt,
+            right_distance_m=s.right_distance_m + 0.5 * (s.right_speed_mps + right) * dt,
+            speed=0.5 * (left * slip_left + right * slip_right),
+            spin=(right * slip_right - left * slip_left) / self.track_m)
+
+    def commit(self, state: DiffDriveState, dt: float) -> DiffDriveState:
+        self.state = state
+        self.time_s += dt
+        return state
+
+    def step(self, dt: float, speed_cmd: float, spin_cmd: float) -> DiffDriveState:
+        """Advance ``dt`` seconds under a (speed m/s, spin rad/s) command; the new state."""
+        return self.commit(self.propose(dt, speed_cmd, spin_cmd), dt)
+
+
+class SimRobot(Node):
+    """Physics node: ``cmd_vel`` in, ``sim/ground_truth`` out at ``physics_rate_hz``.
+
+    A contact of the footprint with the world stops the robot where it first touched
+    (found by bisection along the step's arc) with its wheels at rest; ``collisions``
+    counts contacts (a new one each time the robot touches after having been free) and
+    ``collided`` stays true while a command keeps pushing into the obstacle.
+    """
+
+    def __init__(self, params: SimParams, profile: RobotProfile, world: World,
+                 model: DiffDriveModel, *, cmd_topic: str = "cmd_vel",
+                 truth_topic: str = "sim/ground_truth", name: str = "sim_robot"):
+        super().__init__(name, rate_hz=params.physics_rate_hz)
+        self.world = world
+        self.model = model
+        self.footprint = np.asarray(profile.footprint, dtype=np.float64)
+        self.cmd = self.subscribe(cmd_topic, depth=1)
+        self.truth = self.advertise(truth_topic)
+        self.collisions = 0
+        self.in_contact = False
+        self.rejected: dict[str, int] = {"non_finite_cmd": 0, "time_backwards": 0}
+        self._last_now: float | None = None
+        self._command = (0.0, 0.0, -math.inf)  # speed, spin, stamp
+
+    def _read_command(self, now: float) -> tuple[float, float]:
+        for cmd in self.cmd.take():
+            if not isinstance(cmd, VelocityCommand) or not (
+                    math.isfinite(cmd.speed) and math.isfinite(cmd.spin)
+                    and math.isfinite(cmd.stamp)):
+                self.rejected["non_finite_cmd"] += 1
+                continue
+            self._command = (cmd.speed, cmd.spin, cmd.stamp)
+        speed, spin, stamp = self._command
+        if now - stamp > DEADMAN_S:
+            return 0.0, 0.0
+        return speed, spin
+
+    def step(self, now: float) -> None:
+        if self._last_now is None:
+            dt = 0.0
+        elif now < self._last_now:
+            self.rejected["time_backwards"] += 1
+            return
+        else:
+            dt = now - self._last_now
+        self._last_now = now
+        speed_cmd, spin_cmd = self._read_command(now)
+        if dt > 0:
+            self._advance(now, dt, speed_cmd, spin_cmd)
+        s = self.model.state
+        self.truth.publish(GroundTruth(stamp=now, x=s.x, y=s.y, psi=s.psi, speed=s.speed,
+                                       spin=s.spin, collided=self.in_contact))
+
+    def _touches(self, state: DiffDriveState, now: float) -> bool:
+        return self.world.collides(footprint_polygon(self.footprint, state.x, state.y,
+                                                     state.psi), now)
+
+    def _advance(self, now: float, dt: float, speed_cmd: float, spin_cmd: float) -> None:
+        model = self.model
+        start = model.state
+        proposed = model.propose(dt, speed_cmd, spin_cmd)
+        if not self._touches(proposed, now):
+            model.commit(proposed, dt)
+            self.in_contact = False
+            return
+        if not self.in_contact:
+            self.collisions += 1
+        self.in_contact = True
+        # bisect the fraction of the step's arc that stays free
+        speed, spin = model.last_motion
+        lo, hi = 0.0, 1.0
+        for _ in range(12):
+            mid = 0.5 * (lo + hi)
+            x, y, psi = arc_pose(start.x, start.y, start.psi, speed, spin, mid * dt)
+            if self._touches(replace(start, x=x, y=y, psi=psi), now):
+                hi = mid
+            else:
+                lo = mid
+        x, y, psi = arc_pose(start.x, start.y, start.psi, speed, spin, lo * dt)
+        model.commit(DiffDriveState(
+            x=x, y=y, psi=math.remainder(psi, 2 * math.pi),
+            left_distance_m=start.left_distance_m
+            + lo * (proposed.left_distance_m - start.left_distance_m),
+            right_distance_m=start.right_distance_m
+            + lo * (proposed.right_distance_m - start.right_distance_m)), dt)
