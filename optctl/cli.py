@@ -18,6 +18,7 @@ from optctl.errors import UserError
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("run", "run the navigation stack (simulation by default)"),
     "config": ("config_cmd", "print the default configuration or check a file"),
+    "map": ("map_cmd", "build an occupancy map from a laser log, write a PNG"),
 }
 
 

@@ -308,6 +308,69 @@ class DriversParams:
 
 
 @dataclass(frozen=True)
+class CameraParams:
+    """A camera (driver or simulated): its source, rate, size and calibration file."""
+
+    rate_hz: float = param(15.0, lo=0.0, hi=240.0, open_lo=True)
+    source: str = param("0", doc="device index, video file or folder of images")
+    calibration_file: str = param("", doc="OpenCV YAML intrinsics; empty: an ideal pinhole "
+                                          "of hfov_rad")
+    width: int = param(640, lo=16, hi=8192)
+    height: int = param(480, lo=16, hi=8192)
+    hfov_rad: float = param(1.2, lo=0.05, hi=3.0)
+    loop: bool = param(False, doc="restart a video or folder at its end")
+    reconnect_initial_s: float = param(0.5, lo=0.0, hi=60.0, open_lo=True)
+    reconnect_max_s: float = param(8.0, lo=0.0, hi=600.0, open_lo=True)
+
+
+@dataclass(frozen=True)
+class VisionMapperParams:
+    """Orange objects and white lines from ``camera/image`` into ``cspace/vision``."""
+
+    grid: GridParams = param(default_factory=GridParams)
+    detect_orange: bool = param(True)
+    detect_lines: bool = param(True)
+    detect_color: bool = param(False, doc="also map the HSV range below")
+    color_hsv_lo: tuple[int, int, int] = param((100, 120, 80), lo=0, hi=255,
+                                               doc="OpenCV HSV, hue 0..179")
+    color_hsv_hi: tuple[int, int, int] = param((130, 255, 255), lo=0, hi=255)
+    orange_hue_max: int = param(22, lo=0, hi=179)
+    orange_hue_wrap_min: int = param(170, lo=0, hi=179)
+    orange_sat_min: int = param(120, lo=0, hi=255)
+    orange_val_min: int = param(90, lo=0, hi=255)
+    min_object_area_frac: float = param(2e-4, lo=0.0, hi=0.5)
+    line_work_width_px: int = param(320, lo=32, hi=4096,
+                                    doc="lines are found on a copy this wide")
+    line_contrast_min: int = param(12, lo=0, hi=255)
+    line_min_length_frac: float = param(0.045, lo=0.0, hi=1.0)
+    max_range_m: float = param(8.0, lo=0.5, hi=100.0, doc="farther ground is ignored")
+    lowpass_sigma_m: float = param(0.05, lo=0.0, hi=2.0, doc="spatial low-pass of hits")
+    forget_time_s: float = param(30.0, lo=0.0, hi=1e6, open_lo=True,
+                                 doc="time constant of forgetting")
+    lethal_ratio: float = param(0.4, lo=0.0, hi=1.0, open_lo=True,
+                                doc="hit ratio (hits / views) mapped to cost 100")
+    min_views: float = param(0.5, lo=0.0, hi=1e6, open_lo=True,
+                             doc="decayed view count below which a cell stays unknown")
+
+
+@dataclass(frozen=True)
+class TransportParams:
+    """Zenoh between processes and machines; safe defaults: loopback only, no scouting."""
+
+    mode: str = param("peer", choices=("peer", "client"))
+    listen: tuple[str, ...] = param(("tcp/127.0.0.1:7447",),
+                                    doc="Zenoh endpoints this process listens on")
+    connect: tuple[str, ...] = param((), doc="Zenoh endpoints to connect to")
+    multicast_scouting: bool = param(False, doc="off: peers are found only via endpoints")
+    key_prefix: str = param("optctl")
+    tile_size: int = param(64, lo=8, hi=4096, doc="C-space maps travel as changed tiles")
+    compression_level: int = param(6, lo=0, hi=9)
+    tls_root_ca: str = param("", doc="PEM file; with the two below enables tls/ endpoints")
+    tls_certificate: str = param("")
+    tls_private_key: str = param("")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration file: one section per node plus the robot profile."""
 
@@ -321,7 +384,10 @@ class Config:
     crawler: CrawlerParams = param(default_factory=CrawlerParams)
     speed_profiler: SpeedProfilerParams = param(default_factory=SpeedProfilerParams)
     steering: SteeringParams = param(default_factory=SteeringParams)
+    camera: CameraParams = param(default_factory=CameraParams)
+    vision_mapper: VisionMapperParams = param(default_factory=VisionMapperParams)
     drivers: DriversParams = param(default_factory=DriversParams)
+    transport: TransportParams = param(default_factory=TransportParams)
 
 
 def load_config(path=None) -> Config:

@@ -31,6 +31,10 @@ class LogOddsModel:
     hi: float = 3.5
     occupied_above: float = 0.5
     free_below: float = -0.2
+    #: cells before a return left alone: a beam that meets a wall at a grazing angle runs
+    #: through the wall's own surface cells for its last ~1/tan(angle) cells and would
+    #: clear what other beams hit (measured on the CARMEN logs: see map_cmd)
+    hit_margin_cells: int = 0
 
 
 class LogOddsGrid:
@@ -110,7 +114,7 @@ class LogOddsGrid:
             self.logodds, self.mark, self.flags, TILE_SHIFT, self._next_stamp(),
             float(sx), float(sy), np.ascontiguousarray(ex, dtype=np.float64),
             np.ascontiguousarray(ey, dtype=np.float64), np.ascontiguousarray(hit, dtype=bool),
-            m.hit, m.miss, m.lo, m.hi, m.occupied_above, m.free_below)
+            m.hit, m.miss, m.lo, m.hi, m.occupied_above, m.free_below, m.hit_margin_cells)
 
     def apply(self, rows: np.ndarray, cols: np.ndarray, deltas: np.ndarray) -> int:
         """Add log-odds ``deltas`` to cells, each at most once per call, first entry wins."""

@@ -48,12 +48,13 @@ def _update(logodds, flags, shift, row, col, delta, lo, hi, occupied_above, free
 
 @njit(cache=True)
 def integrate_beams(logodds, mark, flags, shift, stamp, sx, sy, ex, ey, hit,
-                    l_hit, l_miss, lo, hi, occupied_above, free_below):
+                    l_hit, l_miss, lo, hi, occupied_above, free_below, hit_margin):
     """Integrate one scan; coordinates are in cells from the grid's origin corner.
 
     ``(sx, sy)`` is the sensor, ``ex, ey`` the beam ends; ``hit[i]`` marks a return (the
     end cell is occupied) as opposed to a no-return beam (free all the way, end included).
     ``mark`` holds the id of the last call that touched a cell; ``stamp`` is this call's.
+    A return's ray stops ``hit_margin`` cells short of its end cell (see LogOddsModel).
     Returns the number of cell updates.
     """
     h, w = logodds.shape
@@ -80,7 +81,7 @@ def integrate_beams(logodds, mark, flags, shift, stamp, sx, sy, ex, ey, hit,
         step_r = 1 if r1 > r0 else -1
         steps = max(dc, dr)
         if hit[i]:
-            steps -= 1  # the end cell got the hit
+            steps -= 1 + hit_margin  # the end cell got the hit
         col = c0
         row = r0
         err = dc - dr
@@ -167,3 +168,4 @@ def bresenham_cells(c0: int, r0: int, c1: int, r1: int) -> list[tuple[int, int]]
         if e2 < dc:
             err += dc
             row += step_r
+

@@ -33,86 +33,104 @@ _DR = np.array([-1, 1, 0, 0, -1, -1, 1, 1], dtype=np.int64)
 _DC = np.array([0, 0, -1, 1, -1, 1, -1, 1], dtype=np.int64)
 
 
-@nb.njit(cache=True, inline="always")
-def _less(f, g, a, b):
-    """Heap order: lower f first, then higher g (deeper nodes: fewer expansions on ties)."""
-    return f[a] < f[b] or (f[a] == f[b] and g[a] > g[b])
-
-
 @nb.njit(cache=True)
-def _sift_up(heap, pos, f, g, i):
-    node = heap[i]
+def _push(hf, hg, hn, size, f, g, n):
+    """Insert into a binary heap ordered by lower f, then higher g (deeper on ties)."""
+    i = size
     while i > 0:
-        parent = (i - 1) >> 1
-        other = heap[parent]
-        if _less(f, g, node, other):
-            heap[i] = other
-            pos[other] = i
-            i = parent
+        p = (i - 1) >> 1
+        if f < hf[p] or (f == hf[p] and g > hg[p]):
+            hf[i] = hf[p]
+            hg[i] = hg[p]
+            hn[i] = hn[p]
+            i = p
         else:
             break
-    heap[i] = node
-    pos[node] = i
+    hf[i] = f
+    hg[i] = g
+    hn[i] = n
 
 
 @nb.njit(cache=True)
-def _sift_down(heap, pos, f, g, i, size):
-    node = heap[i]
+def _pop(hf, hg, hn, size):
+    """Drop the root; ``size`` is the size after removal."""
+    f, g, n = hf[size], hg[size], hn[size]
+    i = 0
     while True:
-        child = 2 * i + 1
-        if child >= size:
+        c = 2 * i + 1
+        if c >= size:
             break
-        if child + 1 < size and _less(f, g, heap[child + 1], heap[child]):
-            child += 1
-        other = heap[child]
-        if _less(f, g, other, node):
-            heap[i] = other
-            pos[other] = i
-            i = child
+        if c + 1 < size and (hf[c + 1] < hf[c] or (hf[c + 1] == hf[c] and hg[c + 1] > hg[c])):
+            c += 1
+        if hf[c] < f or (hf[c] == f and hg[c] > g):
+            hf[i] = hf[c]
+            hg[i] = hg[c]
+            hn[i] = hn[c]
+            i = c
         else:
             break
-    heap[i] = node
-    pos[node] = i
+    hf[i] = f
+    hg[i] = g
+    hn[i] = n
 
 
 @nb.njit(cache=True)
-def _astar(w, start, goal, g, f, parent, pos, stamp, query, heap):
-    """Indexed-heap A*; returns (reached goal, best cell, expansions).
+def _grow(hf, hg, hn, size):
+    cap = 2 * len(hf)
+    nf = np.empty(cap)
+    ng = np.empty(cap)
+    nn = np.empty(cap, dtype=np.int64)
+    nf[:size] = hf[:size]
+    ng[:size] = hg[:size]
+    nn[:size] = hn[:size]
+    return nf, ng, nn
 
-    Workspace arrays are valid for a cell only where ``stamp == query`` (no per-query
-    clearing). ``pos`` >= 0 is the heap slot of an open cell, -1 a closed one. When the
-    goal is unreachable, the best cell is the reached one nearest the goal (Euclidean).
+
+@nb.njit(cache=True)
+def _octile(r0, c0, r1, c1):
+    dr, dc = abs(r0 - r1), abs(c0 - c1)
+    return max(dr, dc) + (SQRT2 - 1.0) * min(dr, dc)
+
+
+@nb.njit(cache=True)
+def _astar(w, start, goal, g, parent, stamp, query, h_weight):
+    """A* with a lazy binary heap; returns (reached goal, end cell, expansions).
+
+    Workspace arrays hold data for a cell only where ``stamp`` is ``query`` (open) or
+    ``-query`` (closed), so nothing is cleared between queries. When the goal is
+    unreachable, the end cell is the reached one nearest the goal (Euclidean). A heuristic
+    weight > 1 is weighted A*: at most that factor longer, far fewer expansions.
     """
     rows, cols = w.shape
     wf = w.ravel()
+    hf = np.empty(4096)
+    hg = np.empty(4096)
+    hn = np.empty(4096, dtype=np.int64)
+    closed = -query
     gr, gc = goal // cols, goal % cols
     stamp[start] = query
     g[start] = 0.0
-    dr0, dc0 = abs(start // cols - gr), abs(start % cols - gc)
-    f[start] = max(dr0, dc0) + (SQRT2 - 1.0) * min(dr0, dc0)
     parent[start] = -1
-    heap[0] = start
-    pos[start] = 0
+    _push(hf, hg, hn, 0, 0.0, 0.0, start)
     size = 1
-    best = start
-    best_d2 = dr0 * dr0 + dc0 * dc0
+    best, best_d2 = start, 1 << 62
     expanded = 0
     while size > 0:
-        cur = heap[0]
+        cur, gk = hn[0], hg[0]
         size -= 1
         if size > 0:
-            heap[0] = heap[size]
-            pos[heap[0]] = 0
-            _sift_down(heap, pos, f, g, 0, size)
-        pos[cur] = -1
+            _pop(hf, hg, hn, size)
+        if stamp[cur] == closed or gk > g[cur]:
+            continue  # a stale heap entry
+        stamp[cur] = closed
         expanded += 1
         if cur == goal:
             return True, cur, expanded
-        r, c = cur // cols, cur % cols
+        r = cur // cols
+        c = cur - r * cols
         d2 = (r - gr) * (r - gr) + (c - gc) * (c - gc)
         if d2 < best_d2:
             best, best_d2 = cur, d2
-        gcur = g[cur]
         for k in range(8):
             nr, nc = r + _DR[k], c + _DC[k]
             if nr < 0 or nr >= rows or nc < 0 or nc >= cols:
@@ -124,43 +142,189 @@ def _astar(w, start, goal, g, f, parent, pos, stamp, query, heap):
             if k >= 4:  # diagonal: both orthogonal neighbours must be free (no corner cut)
                 if not (wf[r * cols + nc] < np.inf and wf[nr * cols + c] < np.inf):
                     continue
-                step = SQRT2 * wn
+                cand = gk + SQRT2 * wn
             else:
-                step = wn
-            cand = gcur + step
-            if stamp[nxt] == query:
-                if pos[nxt] < 0 or cand >= g[nxt]:
-                    continue  # closed (consistent heuristic) or no better
-                g[nxt] = cand
-                dr, dc = abs(nr - gr), abs(nc - gc)
-                f[nxt] = cand + max(dr, dc) + (SQRT2 - 1.0) * min(dr, dc)
-                parent[nxt] = cur
-                _sift_up(heap, pos, f, g, pos[nxt])
-            else:
-                stamp[nxt] = query
-                g[nxt] = cand
-                dr, dc = abs(nr - gr), abs(nc - gc)
-                f[nxt] = cand + max(dr, dc) + (SQRT2 - 1.0) * min(dr, dc)
-                parent[nxt] = cur
-                heap[size] = nxt
-                pos[nxt] = size
-                size += 1
-                _sift_up(heap, pos, f, g, size - 1)
+                cand = gk + wn
+            s = stamp[nxt]
+            if s == closed or (s == query and cand >= g[nxt]):
+                continue
+            stamp[nxt] = query
+            g[nxt] = cand
+            parent[nxt] = cur
+            if size == len(hf):
+                hf, hg, hn = _grow(hf, hg, hn, size)
+            _push(hf, hg, hn, size, cand + h_weight * _octile(nr, nc, gr, gc), cand, nxt)
+            size += 1
     return False, best, expanded
 
 
 @nb.njit(cache=True)
-def _trace(parent, end):
-    n = 0
+def _free(wf, rows, cols, r, c):
+    return 0 <= r < rows and 0 <= c < cols and wf[r * cols + c] < np.inf
+
+
+@nb.njit(cache=True)
+def _jump_straight(wf, rows, cols, r, c, dr, dc, goal):
+    """Jump Point Search along a row or column (no corner cutting): the next jump point."""
+    while True:
+        if not _free(wf, rows, cols, r, c):
+            return -1
+        cur = r * cols + c
+        if cur == goal:
+            return cur
+        if dc != 0:
+            if ((_free(wf, rows, cols, r - 1, c) and not _free(wf, rows, cols, r - 1, c - dc))
+                    or (_free(wf, rows, cols, r + 1, c)
+                        and not _free(wf, rows, cols, r + 1, c - dc))):
+                return cur
+        elif ((_free(wf, rows, cols, r, c - 1) and not _free(wf, rows, cols, r - dr, c - 1))
+              or (_free(wf, rows, cols, r, c + 1) and not _free(wf, rows, cols, r - dr, c + 1))):
+            return cur
+        r += dr
+        c += dc
+
+
+@nb.njit(cache=True)
+def _jump(wf, rows, cols, r, c, dr, dc, goal):
+    if dr == 0 or dc == 0:
+        return _jump_straight(wf, rows, cols, r, c, dr, dc, goal)
+    while True:  # diagonal: a jump point where a straight jump finds one
+        if not _free(wf, rows, cols, r, c):
+            return -1
+        cur = r * cols + c
+        if cur == goal:
+            return cur
+        if (_jump_straight(wf, rows, cols, r, c + dc, 0, dc, goal) >= 0
+                or _jump_straight(wf, rows, cols, r + dr, c, dr, 0, goal) >= 0):
+            return cur
+        if not (_free(wf, rows, cols, r, c + dc) and _free(wf, rows, cols, r + dr, c)):
+            return -1
+        r += dr
+        c += dc
+
+
+@nb.njit(cache=True)
+def _sign(v):
+    return (v > 0) - (v < 0)
+
+
+@nb.njit(cache=True)
+def _jps(w, start, goal, g, parent, stamp, query):
+    """Jump Point Search (Harabor & Grastien 2011) for uniform grids, no corner cutting.
+
+    Same result contract as :func:`_astar` (``parent`` links jump points); optimal on
+    the octile grid, with far fewer heap operations on open maps.
+    """
+    rows, cols = w.shape
+    wf = w.ravel()
+    hf = np.empty(1024)
+    hg = np.empty(1024)
+    hn = np.empty(1024, dtype=np.int64)
+    dirs = np.empty((8, 2), dtype=np.int64)
+    closed = -query
+    gr, gc = goal // cols, goal % cols
+    stamp[start] = query
+    g[start] = 0.0
+    parent[start] = -1
+    _push(hf, hg, hn, 0, 0.0, 0.0, start)
+    size = 1
+    best, best_d2 = start, 1 << 62
+    expanded = 0
+    while size > 0:
+        cur, gk = hn[0], hg[0]
+        size -= 1
+        if size > 0:
+            _pop(hf, hg, hn, size)
+        if stamp[cur] == closed or gk > g[cur]:
+            continue
+        stamp[cur] = closed
+        expanded += 1
+        if cur == goal:
+            return True, cur, expanded
+        r = cur // cols
+        c = cur - r * cols
+        d2 = (r - gr) * (r - gr) + (c - gc) * (c - gc)
+        if d2 < best_d2:
+            best, best_d2 = cur, d2
+        nd = 0
+        p = parent[cur]
+        if p < 0:
+            for k in range(8):
+                dirs[nd, 0], dirs[nd, 1] = _DR[k], _DC[k]
+                nd += 1
+        else:
+            dr = _sign(r - p // cols)
+            dc = _sign(c - p % cols)
+            if dr != 0 and dc != 0:
+                dirs[0, 0], dirs[0, 1] = dr, 0
+                dirs[1, 0], dirs[1, 1] = 0, dc
+                dirs[2, 0], dirs[2, 1] = dr, dc
+                nd = 3
+            elif dc != 0:
+                dirs[0, 0], dirs[0, 1] = 0, dc
+                nd = 1
+                for side in (-1, 1):
+                    if (_free(wf, rows, cols, r + side, c)
+                            and not _free(wf, rows, cols, r + side, c - dc)):
+                        dirs[nd, 0], dirs[nd, 1] = side, 0
+                        dirs[nd + 1, 0], dirs[nd + 1, 1] = side, dc
+                        nd += 2
+            else:
+                dirs[0, 0], dirs[0, 1] = dr, 0
+                nd = 1
+                for side in (-1, 1):
+                    if (_free(wf, rows, cols, r, c + side)
+                            and not _free(wf, rows, cols, r - dr, c + side)):
+                        dirs[nd, 0], dirs[nd, 1] = 0, side
+                        dirs[nd + 1, 0], dirs[nd + 1, 1] = dr, side
+                        nd += 2
+        for k in range(nd):
+            dr, dc = dirs[k, 0], dirs[k, 1]
+            if dr != 0 and dc != 0 and not (_free(wf, rows, cols, r, c + dc)
+                                            and _free(wf, rows, cols, r + dr, c)):
+                continue
+            jp = _jump(wf, rows, cols, r + dr, c + dc, dr, dc, goal)
+            if jp < 0:
+                continue
+            jr = jp // cols
+            jc = jp - jr * cols
+            cand = gk + _octile(r, c, jr, jc)
+            s = stamp[jp]
+            if s == closed or (s == query and cand >= g[jp]):
+                continue
+            stamp[jp] = query
+            g[jp] = cand
+            parent[jp] = cur
+            if size == len(hf):
+                hf, hg, hn = _grow(hf, hg, hn, size)
+            _push(hf, hg, hn, size, cand + _octile(jr, jc, gr, gc), cand, jp)
+            size += 1
+    return False, best, expanded
+
+
+@nb.njit(cache=True)
+def _trace(parent, end, cols):
+    """The cell path to ``end``, with straight and diagonal runs between links filled in."""
+    n = 1
     cur = end
-    while cur >= 0:
-        n += 1
-        cur = parent[cur]
+    while parent[cur] >= 0:
+        p = parent[cur]
+        n += max(abs(cur // cols - p // cols), abs(cur % cols - p % cols))
+        cur = p
     out = np.empty(n, dtype=np.int64)
+    i = n - 1
     cur = end
-    for i in range(n - 1, -1, -1):
-        out[i] = cur
-        cur = parent[cur]
+    out[i] = cur
+    while parent[cur] >= 0:
+        p = parent[cur]
+        r, c = cur // cols, cur % cols
+        dr, dc = _sign(p // cols - r), _sign(p % cols - c)
+        while cur != p:
+            r += dr
+            c += dc
+            cur = r * cols + c
+            i -= 1
+            out[i] = cur
     return out
 
 
@@ -298,25 +462,26 @@ class SearchResult:
 
 
 class GridSearch:
-    """A* + string pulling on one grid shape; keeps its workspace between queries."""
+    """A* or JPS, then string pulling, on one grid shape; keeps its workspace."""
 
     def __init__(self, shape: tuple[int, int]):
         self.shape = (int(shape[0]), int(shape[1]))
         n = self.shape[0] * self.shape[1]
         self._g = np.empty(n)
-        self._f = np.empty(n)
         self._parent = np.empty(n, dtype=np.int64)
-        self._pos = np.empty(n, dtype=np.int64)
         self._stamp = np.zeros(n, dtype=np.int64)
-        self._heap = np.empty(n, dtype=np.int64)
         self._query = 0
 
     def search(self, w: np.ndarray, start_xy: tuple[float, float],
-               goal_xy: tuple[float, float]) -> SearchResult:
+               goal_xy: tuple[float, float], uniform: bool = False,
+               heuristic_weight: float = 1.0) -> SearchResult:
         """Path from ``start_xy`` to ``goal_xy`` (cell units) over ``w``.
 
-        The start cell must be free. If the goal is unreachable (or blocked), the result
-        ends at the reachable cell nearest the goal with ``reached`` False.
+        ``uniform`` says every free cell has weight 1, so Jump Point Search applies (same
+        optimal length, far fewer expansions). The start cell must be free. If the goal is
+        unreachable (or blocked), the result ends at the reachable cell nearest the goal
+        (found by A*) with ``reached`` False. ``heuristic_weight`` > 1 trades optimality
+        (bounded by that factor) for speed on weighted grids.
         """
         if w.shape != self.shape or w.dtype != np.float32:
             raise ValueError(f"weights must be float32 of shape {self.shape}")
@@ -327,12 +492,19 @@ class GridSearch:
             raise ValueError("start or goal outside the grid")
         if not w[sr, sc] < np.inf:
             raise ValueError("start cell is blocked")
-        self._query += 1
         w = np.ascontiguousarray(w)
-        reached, end, expanded = _astar(w, sr * cols + sc, gr * cols + gc, self._g, self._f,
-                                        self._parent, self._pos, self._stamp, self._query,
-                                        self._heap)
-        cells = _trace(self._parent, end)
+        start, goal = sr * cols + sc, gr * cols + gc
+        reached = False
+        if uniform and w[gr, gc] < np.inf:
+            self._query += 1
+            reached, end, expanded = _jps(w, start, goal, self._g, self._parent,
+                                          self._stamp, self._query)
+        if not reached:
+            self._query += 1
+            reached, end, expanded = _astar(w, start, goal, self._g, self._parent,
+                                            self._stamp, self._query,
+                                            float(heuristic_weight))
+        cells = _trace(self._parent, end, cols)
         if reached:
             x1, y1 = float(goal_xy[0]), float(goal_xy[1])
         else:

@@ -74,12 +74,6 @@ class BagRecorder:
         self.close()
 
 
-# the optctl class to rebuild from each (topic, ROS type); Odometry is ambiguous
-_KIND_BY_TYPE = {c.ros_type: kind for kind, c in ros.CONVERSIONS.items()
-                 if kind is not ros.m.GroundTruth}
-_KIND_BY_TOPIC = {"sim/ground_truth": ros.m.GroundTruth}
-
-
 def read_bag(path: str | Path, topics: Iterable[str] | None = None
              ) -> Iterator[tuple[str, float, Any]]:
     """(topic without slash, stamp in s, optctl message) in time order."""
@@ -98,7 +92,7 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None
         connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
         for connection, timestamp, data in reader.messages(connections=connections):
             topic = connection.topic.lstrip("/")
-            kind = _KIND_BY_TOPIC.get(topic) or _KIND_BY_TYPE.get(connection.msgtype)
+            kind = ros.kind_for(topic, connection.msgtype)
             if kind is None:
                 continue
             stamp = timestamp * 1e-9

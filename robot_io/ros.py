@@ -38,7 +38,8 @@ int8[] data
 def typestore():
     """ROS 2 Humble types plus map_msgs and optctl_msgs, registered once."""
     store = get_typestore(Stores.ROS2_HUMBLE)
-    types = get_types_from_msg(_MAP_MSGS_UPDATE, "map_msgs/msg/OccupancyGridUpdate")
+    store.register(get_types_from_msg(_MAP_MSGS_UPDATE, "map_msgs/msg/OccupancyGridUpdate"))
+    types = {}
     for path in sorted(MSG_DIR.glob("*.msg")):
         types.update(get_types_from_msg(path.read_text(), f"{PACKAGE}/msg/{path.stem}"))
     store.register(types)
@@ -353,6 +354,18 @@ CONVERSIONS: dict[type, Conversion] = {
     m.SonarPings: Conversion(f"{PACKAGE}/msg/SonarPings", _sonar_to, _sonar_from),
     m.Status: Conversion("diagnostic_msgs/msg/DiagnosticStatus", _status_to, _status_from),
 }
+
+
+# The optctl class to rebuild from a ROS type; nav_msgs/Odometry is both the pose estimate
+# and the simulator's ground truth, told apart by topic.
+_KIND_BY_TYPE = {c.ros_type: kind for kind, c in CONVERSIONS.items()
+                 if kind is not m.GroundTruth}
+_KIND_BY_TOPIC = {"sim/ground_truth": m.GroundTruth}
+
+
+def kind_for(topic: str, ros_type: str) -> type | None:
+    """The optctl message class for ``ros_type`` on ``topic`` (None if we have none)."""
+    return _KIND_BY_TOPIC.get(topic.lstrip("/")) or _KIND_BY_TYPE.get(ros_type)
 
 
 def ros_type_of(message: Any) -> str:

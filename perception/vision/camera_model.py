@@ -121,6 +121,20 @@ def save_intrinsics(path: str | Path, intr: Intrinsics, **extra: float) -> None:
         storage.release()
 
 
+def intrinsics_for(camera) -> Intrinsics:
+    """The intrinsics a camera section (``CameraParams``) describes, at its frame size.
+
+    A calibration file made at another resolution is rescaled (same field of view); with no
+    file, an ideal pinhole of ``hfov_rad``.
+    """
+    if not camera.calibration_file:
+        return Intrinsics.ideal(camera.width, camera.height, camera.hfov_rad)
+    intr = load_intrinsics(camera.calibration_file)
+    if (intr.width, intr.height) != (camera.width, camera.height):
+        intr = intr.scaled(camera.width, camera.height)
+    return intr
+
+
 class CameraModel:
     """Intrinsics plus the mount: pixel rays, ground projection and the horizon."""
 
@@ -144,7 +158,7 @@ class CameraModel:
             return np.stack([(pts[:, 0, 0] - intr.cx) / intr.fx,
                              (pts[:, 0, 1] - intr.cy) / intr.fy], axis=1)
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
-        out = cv2.undistortPointsIter(pts, intr.matrix, intr.dist_array, None, None, criteria)
+        out = cv2.undistortPoints(pts, intr.matrix, intr.dist_array, criteria=criteria)
         return out.reshape(-1, 2)
 
     def rays(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -182,16 +196,6 @@ class CameraModel:
             table.setflags(write=False)
             self._table[max_range_m] = table
         return table
-
-    def horizon_row(self, u: float) -> float:
-        """Image row of the horizon at column ``u`` (undistorted pinhole; may be off-image)."""
-        # horizon: rays with zero z in base_link; solve r3 . (x, y, 1) = 0 for y at x
-        intr = self.intrinsics
-        r = self.rotation[2]
-        x = (u - intr.cx) / intr.fx
-        if abs(r[1]) < 1e-12:
-            return -math.inf if r[2] + r[0] * x < 0 else math.inf
-        return intr.cy + intr.fy * (-(r[0] * x + r[2]) / r[1])
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixel positions (N, 2) of base_link points (N, 3) and a mask of those in front."""

@@ -92,11 +92,20 @@ def _stacked(a, b, gap_ratio: float) -> bool:
     """Two blobs (x, y, w, h) one above the other, as bands of one striped object."""
     ax, ay, aw, ah = a
     bx, by, bw, bh = b
-    overlap = min(ax + aw, bx + bw) - max(ax, bx)
-    if overlap < 0.5 * min(aw, bw) or min(aw, bw) < 0.4 * max(aw, bw):
+    centre_offset = abs((ax + aw / 2) - (bx + bw / 2))
+    if centre_offset > 0.25 * max(aw, bw) or min(aw, bw) < 0.6 * max(aw, bw):
         return False
     gap = max(ay, by) - min(ay + ah, by + bh)
     return gap <= gap_ratio * max(min(ah, bh), 0.25 * min(aw, bw))
+
+
+def _contained(a, b) -> bool:
+    """Box ``a`` lies mostly (> 60 % of its area) inside box ``b`` (a band cut by a stake)."""
+    ax, ay, aw, ah = a
+    bx, by, bw, bh = b
+    ix = min(ax + aw, bx + bw) - max(ax, bx)
+    iy = min(ay + ah, by + bh) - max(ay, by)
+    return ix > 0 and iy > 0 and ix * iy > 0.6 * aw * ah
 
 
 def objects_from_mask(mask: np.ndarray, s: DetectorSettings,
@@ -114,24 +123,73 @@ def objects_from_mask(mask: np.ndarray, s: DetectorSettings,
             for b in blobs[j + 1:]:
                 if _stacked(boxes[a], boxes[b], s.stripe_gap_ratio):
                     groups.union(a, b)
-    members: dict[int, list[int]] = {}
-    for i in blobs:
-        members.setdefault(groups.find(i), []).append(i)
-    lut = np.zeros(n, dtype=np.int32)
+    members = _groups(blobs, groups)
+    if merge_stripes:  # pieces inside a larger object's box (cut by a stake) join it
+        changed = True
+        while changed:
+            changed = False
+            group_boxes = {k: _union_box([boxes[i] for i in v]) for k, v in members.items()}
+            for a in group_boxes:
+                for b in group_boxes:
+                    if a != b and _contained(group_boxes[a], group_boxes[b]):
+                        groups.union(a, b)
+                        changed = True
+                        break
+                if changed:
+                    break
+            members = _groups(blobs, groups)
+    out_labels = np.zeros(mask.shape, dtype=np.int32)
     objects: list[DetectedObject] = []
     for parts in members.values():
         area = int(sum(stats[i, 4] for i in parts))
         if area < min_area:
             continue
-        x0 = min(boxes[i][0] for i in parts)
-        y0 = min(boxes[i][1] for i in parts)
-        x1 = max(boxes[i][0] + boxes[i][2] for i in parts)
-        y1 = max(boxes[i][1] + boxes[i][3] for i in parts)
-        lut[parts] = len(objects) + 1
+        x0, y0, w, h = _union_box([boxes[i] for i in parts])
+        x1, y1 = x0 + w, y0 + h
         sub = np.isin(labels[y0:y1, x0:x1], parts)
-        objects.append(DetectedObject((x0, y0, x1 - x0, y1 - y0), area,
-                                      _footprint(sub, x0, y0, s.footprint_band_frac)))
-    return objects, lut[labels]
+        for c0, c1 in _split_columns(sub) if merge_stripes else [(0, x1 - x0)]:
+            piece = sub[:, c0:c1]
+            rows = np.nonzero(piece.any(axis=1))[0]
+            top, bottom = int(rows[0]), int(rows[-1]) + 1
+            objects.append(DetectedObject(
+                (x0 + c0, y0 + top, c1 - c0, bottom - top), int(piece.sum()),
+                _footprint(piece[top:bottom], x0 + c0, y0 + top, s.footprint_band_frac)))
+            out_labels[y0:y1, x0 + c0:x0 + c1][piece] = len(objects)
+    return objects, out_labels
+
+
+def _split_columns(sub: np.ndarray) -> list[tuple[int, int]]:
+    """Column ranges of objects standing one behind the other in one orange blob.
+
+    A barrel's bottom edge is a smooth arc; where the lowest pixel jumps by more than a
+    quarter of the blob's height between neighbouring columns, and both sides are wide
+    enough to be objects themselves, a farther object begins.
+    """
+    h, w = sub.shape
+    has = sub.any(axis=0)
+    lowest = np.where(has, h - 1 - np.argmax(sub[::-1], axis=0), -1)
+    jumps = np.nonzero(np.abs(np.diff(lowest)) > max(3, h / 4))[0] + 1
+    cuts = [0]
+    for j in jumps:
+        if j - cuts[-1] >= max(3, 0.35 * h) and w - j >= max(3, 0.35 * h):
+            cuts.append(int(j))
+    cuts.append(w)
+    return [(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if has[a:b].any()]
+
+
+def _groups(blobs: list[int], groups: _UnionFind) -> dict[int, list[int]]:
+    members: dict[int, list[int]] = {}
+    for i in blobs:
+        members.setdefault(groups.find(i), []).append(i)
+    return members
+
+
+def _union_box(boxes) -> tuple[int, int, int, int]:
+    x0 = min(b[0] for b in boxes)
+    y0 = min(b[1] for b in boxes)
+    x1 = max(b[0] + b[2] for b in boxes)
+    y1 = max(b[1] + b[3] for b in boxes)
+    return x0, y0, x1 - x0, y1 - y0
 
 
 def _footprint(sub: np.ndarray, x0: int, y0: int, band_frac: float) -> np.ndarray:
@@ -182,11 +240,16 @@ def detect_lines(image: np.ndarray, s: DetectorSettings | None = None,
     contrast = white - cv2.medianBlur(white.astype(np.uint8), k)
     blue_contrast = blue.astype(np.int16) - cv2.medianBlur(blue, k)
     hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
-    grass = cv2.inRange(hsv, (8, 25, 0), (95, 255, 255)).astype(np.float32) / 255.0
+    # grass: green to yellow, or the grey it turns under an overcast white balance
+    grass = (cv2.inRange(hsv, (8, 25, 0), (95, 255, 255))
+             | cv2.inRange(hsv, (0, 0, 0), (179, 40, 130))).astype(np.float32) / 255.0
     win = max(3, int(s.grass_window_frac * small.shape[1]) | 1)
     grass_frac = cv2.blur(grass, (win, win)) / np.maximum(
         cv2.blur(valid.astype(np.float32), (win, win)), 1e-3)
-    mask = ((contrast > s.line_contrast_min) & (blue_contrast > s.line_blue_contrast_min)
+    # sky seen through a tree line is bright and neutral too: not where it fills the window
+    sky = cv2.inRange(hsv, (0, 0, 200), (179, 50, 255)).astype(np.float32) / 255.0
+    sky_frac = cv2.blur(sky, (win, win))
+    mask = ((contrast > s.line_contrast_min) & (sky_frac < 0.25) & (blue_contrast > s.line_blue_contrast_min)
             & (hsv[..., 1] < s.line_sat_max) & (grass_frac > s.grass_fraction_min)
             & valid_core)
     if exclude is not None:

@@ -106,6 +106,7 @@ class NmeaDecoder:
         self._altitude_m = math.nan
         self._speed_mps = math.nan
         self._track_deg = math.nan
+        self._void_epoch: float | None = None  # time of day of the last no-fix GGA
 
     def feed(self, data: bytes) -> list[NmeaFix]:
         """Decode every complete line in ``pending + data``; keep the unfinished rest."""
@@ -222,6 +223,9 @@ class NmeaDecoder:
             self._hdop = _float(sentence.horizontal_dil)
             self._satellites = satellites
             self._altitude_m = _float(sentence.altitude)
+            self._void_epoch = None
+        else:
+            self._void_epoch = _seconds_of_day(sentence.timestamp)
         return self._fix("GGA", sentence, status)
 
     def _rmc(self, sentence) -> NmeaFix | None:
@@ -229,7 +233,9 @@ class NmeaDecoder:
             self._date = sentence.datestamp
             self._last_time_of_day = _seconds_of_day(sentence.timestamp)
         status = None
-        if sentence.status == "A":
+        void = self._void_epoch is not None and \
+            self._void_epoch == _seconds_of_day(sentence.timestamp)
+        if sentence.status == "A" and not void:  # as gpsd: GGA said void
             status = _RMC_STATUS.get(getattr(sentence, "mode_indicator", "") or "")
             self._speed_mps = _float(sentence.spd_over_grnd) * KNOTS_TO_MPS
             self._track_deg = _float(sentence.true_course)

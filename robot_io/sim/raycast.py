@@ -197,7 +197,8 @@ def _grid_numpy(ox, oy, dx, dy, max_range, grid, gox, goy, res):
         ty = np.where(dy != 0, np.stack([(goy - oy) / dy, (goy + h * res - oy) / dy]), np.nan)
     inside_x = (ox >= gox) & (ox < gox + w * res)
     inside_y = (oy >= goy) & (oy < goy + h * res)
-    t0 = np.maximum.reduce([np.zeros(n), np.where(dx != 0, tx.min(0), np.where(inside_x, 0, np.inf)),
+    t0 = np.maximum.reduce([np.zeros(n),
+                            np.where(dx != 0, tx.min(0), np.where(inside_x, 0, np.inf)),
                             np.where(dy != 0, ty.min(0), np.where(inside_y, 0, np.inf))])
     t1 = np.minimum.reduce([np.full(n, max_range),
                             np.where(dx != 0, tx.max(0), np.where(inside_x, np.inf, -np.inf)),

@@ -112,7 +112,7 @@ class DiffDriveModel:
         slip_left = slip_right = 1.0
         if self.wheel_noise > 0:
             noise = self.rng.standard_normal(2) * self.wheel_noise
-            slip_left, slip_right = 1.0 + noise[0], 1.0 + noise[1]
+            slip_left, slip_right = 1.0 + float(noise[0]), 1.0 + float(noise[1])
         # the wheels ramp linearly over the step; their mean ground speed drives the arc
         mean_left = 0.5 * (s.left_speed_mps + left) * slip_left
         mean_right = 0.5 * (s.right_speed_mps + right) * slip_right

@@ -114,6 +114,8 @@ class World:
             np.array([(c.x, c.y, c.radius_m) for c in self.circles]).reshape(-1, 3))
         self.bounds = bounds if bounds is not None else self._fit_bounds()
         self._raster_cache: dict[float, np.ndarray] = {}
+        #: the ray-casting kernel; ``raycast.raycast_numpy`` is a drop-in (slower) peer
+        self.raycast_kernel = rc.raycast_kernel
 
     # -- construction ---------------------------------------------------------------------
     @classmethod
@@ -205,7 +207,7 @@ class World:
             segments = _quad_edges(quads)
         else:
             segments, circles = self._segments, self._circles
-        return rc.raycast_kernel(float(x), float(y), angles, float(max_range), self.grid,
+        return self.raycast_kernel(float(x), float(y), angles, float(max_range), self.grid,
                                  self.grid_origin[0], self.grid_origin[1],
                                  self.grid_resolution_m, segments, circles)
 

@@ -1,0 +1,298 @@
+"""Linear time-varying MPC steering: casadi builds the model once, OSQP solves every step.
+
+State (path-frame errors and the actual speeds behind the actuator lag)
+``xi = (e_s, e_d, e_psi, v, w)``, input the commanded ``(v_c, w_c)``; the reference moves
+with speed v_r and spin w_r, so in its frame
+
+    e_s' = v cos e_psi - v_r + w_r e_d,   e_d' = v sin e_psi - w_r e_s,   e_psi' = w - w_r,
+    v' = (v_c - v)/tau,   w' = (w_c - w)/tau.
+
+casadi discretises this (RK4) and generates, once, one function mapped over the horizon
+that returns every stage's linearisation xi+ ≈ A_k xi + B_k u + c_k; it is compiled to C
+when a compiler is present and always called through casadi's zero-copy buffer API. Each
+step linearises around the last predicted trajectory, condenses the states out (the QP is
+then over the 2·N inputs only, which OSQP converges on in a few iterations), writes the new
+Hessian into OSQP's matrix data in place (``update(Px=..., q=..., l=..., u=...)``; the
+constraint matrix is fixed), warm-starts from the last solution and solves. Limits: speed,
+spin, their rates and both wheel speeds |v ± w·track/2|. When OSQP fails, reports
+infeasibility or runs over its time budget, Newman's law steers instead and the reason is
+counted in :attr:`MpcController.fallbacks`.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import sparse
+
+from optctl.control_laws import (Command, ControlLimits, LinearLaw, Pose, Reference,
+                                 path_errors, saturate)
+
+NX, NU = 5, 2
+log = logging.getLogger("optctl.mpc")
+
+
+@dataclass(frozen=True, slots=True)
+class MpcWeights:
+    """Stage weights on (e_s, e_d, e_psi), on input tracking and on input rates."""
+
+    following: float = 20.0
+    lateral: float = 400.0
+    heading: float = 20.0
+    terminal_factor: float = 5.0
+    speed: float = 0.5
+    spin: float = 0.2
+    speed_rate: float = 2.0
+    spin_rate: float = 0.5
+
+
+def build_linearization(dt_s: float, lag_s: float, substeps: int = 2):
+    """A casadi Function (xi, u, p) -> (A, B, c) for one stage, p = (v_r, w_r);
+    xi+ ≈ A xi + B u + c, exact at the given point."""
+    import casadi as ca
+
+    xi = ca.SX.sym("xi", NX)
+    u = ca.SX.sym("u", NU)
+    p = ca.SX.sym("p", 2)
+
+    def f(x):
+        e_s, e_d, e_psi, v, w = x[0], x[1], x[2], x[3], x[4]
+        v_r, w_r = p[0], p[1]
+        return ca.vertcat(v * ca.cos(e_psi) - v_r + w_r * e_d, v * ca.sin(e_psi) - w_r * e_s,
+                          w - w_r, (u[0] - v) / lag_s, (u[1] - w) / lag_s)
+
+    h = dt_s / substeps
+    x = xi
+    for _ in range(substeps):
+        k1 = f(x)
+        k2 = f(x + h / 2 * k1)
+        k3 = f(x + h / 2 * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    a = ca.jacobian(x, xi)
+    b = ca.jacobian(x, u)
+    c = x - a @ xi - b @ u
+    return ca.Function("stage", [xi, u, p], [ca.densify(a), ca.densify(b), c])
+
+
+@functools.lru_cache(maxsize=8)
+def horizon_function(horizon: int, dt_s: float, lag_s: float):
+    """The stage function mapped over the horizon, compiled once per process and shape."""
+    import casadi as ca
+
+    mapped = build_linearization(dt_s, lag_s, substeps=max(1, math.ceil(dt_s / lag_s))
+                                 ).map(horizon)
+    inputs = mapped.mx_in()
+    try:
+        return ca.Function("mpc_stages", inputs, mapped.call(inputs),
+                           {"jit": True, "compiler": "shell", "jit_cleanup": True,
+                            "jit_options": {"flags": ["-O2"], "verbose": False}})
+    except RuntimeError as problem:  # no C compiler: casadi's virtual machine is slower
+        log.warning("casadi JIT unavailable (%s); MPC linearisation runs interpreted",
+                    str(problem).splitlines()[0])
+        return mapped
+
+
+@dataclass
+class MpcController:
+    """The MPC behind the :class:`~optctl.control_laws.Controller` interface."""
+
+    limits: ControlLimits
+    horizon: int = 20
+    dt_s: float = 0.05
+    lag_s: float = 0.1
+    weights: MpcWeights = field(default_factory=MpcWeights)
+    time_budget_s: float = 0.005
+    max_iter: int = 100
+    fallback: LinearLaw | None = None
+    name: str = "mpc"
+
+    def __post_init__(self):
+        n = self.horizon
+        self.fallback = self.fallback or LinearLaw(self.limits)
+        self.fallbacks = {"solver_failed": 0, "infeasible": 0, "over_budget": 0}
+        self.solves = 0
+        self._function = horizon_function(n, self.dt_s, self.lag_s)
+        buffer, self._evaluate = self._function.buffer()
+        # casadi is column-major: a (NX, n) argument is an (n, NX) C-ordered array
+        self._x_lin = np.zeros((n, NX))
+        self._u_lin = np.zeros((n, NU))
+        self._p_ref = np.zeros((n, NU))
+        self._a_out = np.zeros((n * NX, NX))  # A_k transposed, stacked
+        self._b_out = np.zeros((n * NU, NX))
+        self._c_out = np.zeros((n, NX))
+        for i, array in enumerate((self._x_lin, self._u_lin, self._p_ref)):
+            buffer.set_arg(i, memoryview(array))
+        for i, array in enumerate((self._a_out, self._b_out, self._c_out)):
+            buffer.set_res(i, memoryview(array))
+        self._buffer = buffer  # keeps the memory views alive
+        self._build_qp()
+        self._x_bar = None  # states (n, NX) and inputs (n, NU) predicted by the last solve
+        self._u_bar = None
+        self._warm = None
+        self.speed_est = 0.0  # actual speed/spin behind the lag, from our own commands
+        self.spin_est = 0.0
+        self.last_stage = None  # (A, B, c, xi0, u_ref, u_prev) of the last step
+
+    # -- QP structure ------------------------------------------------------------------------
+    def _build_qp(self) -> None:
+        n, lim, w = self.horizon, self.limits, self.weights
+        m = NU * n
+        eye = sparse.identity(m, format="csc")
+        diff = sparse.identity(m, format="lil")
+        for k in range(1, n):
+            for j in range(NU):
+                diff[NU * k + j, NU * (k - 1) + j] = -1.0
+        half = 0.5 * lim.track_width_m
+        wheel = sparse.lil_matrix((m, m))
+        for k in range(n):
+            wheel[2 * k, NU * k], wheel[2 * k, NU * k + 1] = 1.0, half
+            wheel[2 * k + 1, NU * k], wheel[2 * k + 1, NU * k + 1] = 1.0, -half
+        self._a_matrix = sparse.vstack([eye, diff.tocsc(), wheel.tocsc()], format="csc")
+        self.n_var, self.n_con = m, 3 * m
+        self._l = np.concatenate([
+            np.tile([lim.min_speed_mps, -lim.max_spin_radps], n),
+            np.tile([-lim.max_decel_mps2 * self.dt_s, -lim.max_spin_accel_radps2 * self.dt_s],
+                    n),
+            np.full(m, -lim.max_wheel_speed_mps)])
+        self._u_vec = np.concatenate([
+            np.tile([lim.max_speed_mps, lim.max_spin_radps], n),
+            np.tile([lim.max_accel_mps2 * self.dt_s, lim.max_spin_accel_radps2 * self.dt_s],
+                    n),
+            np.full(m, lim.max_wheel_speed_mps)])
+        # the first move comes one command period after the last command, not one MPC step
+        first = slice(m, m + NU)
+        self._rate_lo0 = self._l[first] * (lim.dt_s / self.dt_s)
+        self._rate_hi0 = self._u_vec[first] * (lim.dt_s / self.dt_s)
+        # cost weights: states (terminal scaled) and the input/rate quadratic part
+        q = np.array([w.following, w.lateral, w.heading, 0.0, 0.0])
+        q_stack = np.tile(q, (n, 1))
+        q_stack[-1] *= w.terminal_factor
+        self._q_sqrt = np.sqrt(q_stack.reshape(-1))[:, None]
+        self._r = np.tile([w.speed, w.spin], n)
+        self._s = np.array([w.speed_rate, w.spin_rate])
+        s_full = np.tile(self._s, n)
+        rate = diff.tocsc().T @ sparse.diags(s_full) @ diff.tocsc()
+        self._h_fixed = (sparse.diags(self._r) + rate).toarray()
+        upper = sparse.triu(np.ones((m, m)), format="csc")
+        self._triu_rows = upper.indices.copy()
+        self._triu_cols = np.repeat(np.arange(m), np.diff(upper.indptr))
+        self._p_matrix = sparse.csc_matrix(
+            (self._h_fixed[self._triu_rows, self._triu_cols] + 1.0, upper.indices,
+             upper.indptr), shape=(m, m))
+        self._new_solver()
+
+    def _new_solver(self) -> None:
+        import osqp
+
+        self._osqp_status = osqp.SolverStatus
+        self.solver = osqp.OSQP()
+        self.solver.setup(self._p_matrix, np.zeros(self.n_var), self._a_matrix, self._l,
+                          self._u_vec, verbose=False, warm_starting=True, polishing=False,
+                          eps_abs=1e-4, eps_rel=1e-4, max_iter=self.max_iter,
+                          time_limit=self.time_budget_s, check_termination=5)
+
+    # -- one step ----------------------------------------------------------------------------
+    def _linearize(self, xi0: np.ndarray, u_ref: np.ndarray):
+        """Stage matrices around the last prediction (the reference on a cold start)."""
+        if self._x_bar is None:
+            self._x_lin[:, :3] = 0.0
+            self._x_lin[:, 3:] = u_ref
+            self._u_lin[:] = u_ref
+        else:
+            self._x_lin[1:] = self._x_bar[:-1]
+            self._u_lin[:] = self._u_bar
+        self._x_lin[0] = xi0
+        self._p_ref[:] = u_ref
+        self._evaluate()
+        a = self._a_out.reshape(self.horizon, NX, NX).transpose(0, 2, 1)
+        b = self._b_out.reshape(self.horizon, NU, NX).transpose(0, 2, 1)
+        return a, b, self._c_out
+
+    def _condense(self, a, b, c, xi0):
+        """X = G U + f: predicted states 1..n as an affine function of the inputs."""
+        n = self.horizon
+        g = np.zeros((n, NX, NU * n))
+        f = np.zeros((n, NX))
+        g_prev = np.zeros((NX, NU * n))
+        f_prev = xi0
+        for k in range(n):
+            g_k = a[k] @ g_prev
+            g_k[:, NU * k:NU * k + NU] += b[k]
+            f_prev = a[k] @ f_prev + c[k]
+            g[k], f[k] = g_k, f_prev
+            g_prev = g_k
+        return g.reshape(n * NX, NU * n), f.reshape(-1)
+
+    def command(self, pose: Pose, ref: Reference, last: tuple[float, float]) -> Command:
+        start = time.perf_counter()
+        n = self.horizon
+        e_s, e_d, e_psi = path_errors(pose, ref)
+        alpha = 1.0 - math.exp(-self.limits.dt_s / self.lag_s)
+        self.speed_est += alpha * (last[0] - self.speed_est)
+        self.spin_est += alpha * (last[1] - self.spin_est)
+        xi0 = np.array([e_s, e_d, e_psi, self.speed_est, self.spin_est])
+        u_ref = np.column_stack([np.asarray(ref.speed, dtype=float)[:n],
+                                 np.asarray(ref.spin_rate, dtype=float)[:n]])
+        last_arr = np.asarray(last, dtype=float)
+        a, b, c = self._linearize(xi0, u_ref)
+        g, f = self._condense(a, b, c, xi0)
+        gw = self._q_sqrt * g
+        hessian = gw.T @ gw + self._h_fixed
+        gradient = gw.T @ (self._q_sqrt[:, 0] * f) - self._r * u_ref.reshape(-1)
+        gradient[:NU] -= self._s * last_arr
+        l, u = self._l, self._u_vec
+        m = NU * n
+        l[m:m + NU] = self._rate_lo0 + last_arr
+        u[m:m + NU] = self._rate_hi0 + last_arr
+        self.last_stage = (a.copy(), b.copy(), c.copy(), xi0, u_ref.copy(), last_arr)
+        self.solver.update(Px=hessian[self._triu_rows, self._triu_cols], q=gradient, l=l, u=u)
+        if self._warm is not None:
+            self.solver.warm_start(x=self._warm[0], y=self._warm[1])
+        result = self.solver.solve()
+        self.solves += 1
+        reason = self._failure(result.info.status_val, result.x,
+                               time.perf_counter() - start)
+        if reason is not None:
+            self.fallbacks[reason] += 1
+            self.reset()
+            out = self.fallback.command(pose, ref, last)
+            return Command(out.speed, out.spin, f"fallback:{reason}",
+                           (time.perf_counter() - start) * 1e3)
+        z = result.x
+        self._u_bar = z.reshape(n, NU)
+        self._x_bar = (g @ z + f).reshape(n, NX)
+        self._warm = (z, result.y)
+        speed, spin = saturate(float(z[0]), float(z[1]), last, self.limits)
+        return Command(speed, spin, self.name, (time.perf_counter() - start) * 1e3)
+
+    def _failure(self, status, z, elapsed: float) -> str | None:
+        s = self._osqp_status
+        if status in (s.OSQP_PRIMAL_INFEASIBLE, s.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
+                      s.OSQP_DUAL_INFEASIBLE, s.OSQP_DUAL_INFEASIBLE_INACCURATE):
+            return "infeasible"
+        if status == s.OSQP_TIME_LIMIT_REACHED or elapsed > self.time_budget_s:
+            return "over_budget"
+        if status not in (s.OSQP_SOLVED, s.OSQP_SOLVED_INACCURATE) or z is None \
+                or not np.all(np.isfinite(z)):
+            return "solver_failed"
+        return None
+
+    def reset(self) -> None:
+        self._x_bar = self._u_bar = self._warm = None
+
+    def qp(self):
+        """The last step's QP in OSQP form (P upper, q, A, l, u), for cross-checks."""
+        a, b, c, xi0, u_ref, last = self.last_stage
+        g, f = self._condense(a, b, c, xi0)
+        gw = self._q_sqrt * g
+        hessian = gw.T @ gw + self._h_fixed
+        gradient = gw.T @ (self._q_sqrt[:, 0] * f) - self._r * u_ref.reshape(-1)
+        gradient[:NU] -= self._s * last
+        return (sparse.triu(hessian, format="csc"), gradient, self._a_matrix.copy(),
+                self._l.copy(), self._u_vec.copy())

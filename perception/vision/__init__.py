@@ -1,0 +1,1 @@
+"""Vision: camera model, colour detectors and the vision mapper (``cspace/vision``)."""

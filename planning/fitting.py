@@ -1,0 +1,119 @@
+"""Waypoint polyline -> lines joined by tangent arcs, spins in place where no arc fits.
+
+An arc of radius R replaces the corner of turn angle theta by cutting R·tan(theta/2) off
+each adjacent line; it is used only when that fits in the lines (half of an inner line, so
+two corners never overlap) and the caller's clearance check accepts it, otherwise the robot
+stops and spins on the corner. A final spin meets the goal heading. Each segment is built
+from the previous segment's end pose, so the chain is continuous by construction.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from optctl.messages import PathSegment
+from planning import segments as sg
+
+#: turns sharper than this are always spins (the arc would be almost a U-turn on the spot)
+MAX_ARC_TURN_RAD = math.radians(150.0)
+_EPS = 1e-9
+
+
+def clean_polyline(points: np.ndarray, min_step_m: float = 1e-6) -> np.ndarray:
+    """Drop repeated points and points on a straight line between their neighbours."""
+    pts = [np.asarray(points[0], dtype=float)]
+    for p in np.asarray(points[1:], dtype=float):
+        if np.hypot(*(p - pts[-1])) > min_step_m:
+            pts.append(p)
+    out = [pts[0]]
+    for i in range(1, len(pts) - 1):
+        a, b, c = out[-1], pts[i], pts[i + 1]
+        cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
+        dot = (b[0] - a[0]) * (c[0] - b[0]) + (b[1] - a[1]) * (c[1] - b[1])
+        if abs(cross) > 1e-9 * max(1.0, abs(dot)) or dot < 0:
+            out.append(b)
+    if len(pts) > 1:
+        out.append(pts[-1])
+    return np.array(out)
+
+
+def arc_limits(limits: sg.SegmentLimits, radius_m: float, max_lateral_accel: float,
+               max_wheel_speed: float, track_width_m: float) -> sg.SegmentLimits:
+    """Speed on an arc capped by lateral acceleration and the outer wheel's speed."""
+    v = min(limits.max_speed, math.sqrt(max_lateral_accel * radius_m),
+            max_wheel_speed / (1.0 + track_width_m / (2.0 * radius_m)))
+    return sg.SegmentLimits(v, min(limits.max_spin, v / radius_m), limits.max_accel,
+                            limits.max_decel)
+
+
+def fit_segments(points: np.ndarray, start_psi: float, goal_psi: float | None,
+                 limits: sg.SegmentLimits, min_turn_radius_m: float,
+                 arc_ok: Callable[[PathSegment], bool] = lambda seg: True,
+                 arc_limits_for: Callable[[float], sg.SegmentLimits] | None = None,
+                 ) -> tuple[PathSegment, ...]:
+    """Segments along ``points`` (M, 2) world metres, starting with heading ``start_psi``.
+
+    ``arc_ok`` is the clearance check of a candidate arc (footprint against the maps);
+    ``arc_limits_for(radius)`` gives an arc's limits (default: ``limits``). With
+    ``min_turn_radius_m`` = 0 every corner is a spin.
+    """
+    pts = clean_polyline(points)
+    x, y = float(pts[0][0]), float(pts[0][1])
+    psi = float(start_psi)
+    out: list[PathSegment] = []
+
+    def turn_to(heading: float) -> None:
+        nonlocal psi
+        turn = float(sg.wrap_angle(heading - psi))
+        if abs(turn) > 0.5 * sg.GAP_TOLERANCE_RAD:
+            out.append(sg.spin(x, y, psi, turn, limits))
+        psi = heading
+
+    n_legs = len(pts) - 1
+    if n_legs >= 1:
+        heads = [math.atan2(pts[i + 1][1] - pts[i][1], pts[i + 1][0] - pts[i][0])
+                 for i in range(n_legs)]
+        lengths = [float(np.hypot(*(pts[i + 1] - pts[i]))) for i in range(n_legs)]
+        # cut[i]: distance trimmed from both legs around vertex i + 1 by an arc (0: spin)
+        cut = [0.0] * n_legs
+        arcs: list[PathSegment | None] = [None] * n_legs
+        R = float(min_turn_radius_m)
+        for i in range(n_legs - 1):
+            theta = float(sg.wrap_angle(heads[i + 1] - heads[i]))
+            if R <= 0 or abs(theta) < _EPS or abs(theta) > MAX_ARC_TURN_RAD:
+                continue
+            d = R * math.tan(abs(theta) / 2)
+            room_in = lengths[i] if i == 0 else lengths[i] / 2
+            room_out = lengths[i + 1] if i + 1 == n_legs - 1 else lengths[i + 1] / 2
+            if d > min(room_in, room_out):
+                continue
+            vx, vy = pts[i + 1]
+            ax = vx - d * math.cos(heads[i])
+            ay = vy - d * math.sin(heads[i])
+            lim = arc_limits_for(R) if arc_limits_for else limits
+            candidate = sg.arc(ax, ay, heads[i], math.copysign(1.0 / R, theta), R * abs(theta),
+                               lim)
+            if arc_ok(candidate):
+                cut[i], arcs[i] = d, candidate
+        for i in range(n_legs):
+            turn_to(heads[i])
+            # the line ends where the next arc starts (or at the vertex)
+            ex = pts[i + 1][0] - cut[i] * math.cos(heads[i])
+            ey = pts[i + 1][1] - cut[i] * math.sin(heads[i])
+            length = (ex - x) * math.cos(psi) + (ey - y) * math.sin(psi)
+            if length > _EPS:
+                out.append(sg.line(x, y, psi, length, limits))
+                x, y, psi = sg.end_pose(out[-1])
+            if arcs[i] is not None:
+                a = arcs[i]
+                out.append(sg.arc(x, y, psi, a.curvature, a.length, sg.SegmentLimits(
+                    a.max_speed, a.max_spin, a.max_accel, a.max_decel)))
+                x, y, psi = sg.end_pose(out[-1])
+    if goal_psi is not None:
+        turn_to(float(goal_psi))
+    if not out:  # already there: a zero turn keeps the path non-empty for the crawler
+        out.append(sg.spin(x, y, psi, 0.0, limits))
+    return sg.validate(out)

@@ -1,0 +1,263 @@
+"""The simulated camera: the simulator's world rendered through the calibrated pinhole model.
+
+Every pixel's ray (undistorted through the same calibration the vision mapper uses) is
+computed once in ``base_link``; a frame rotates the rays to the robot's true pose and
+intersects them, vectorised, with the ground plane (grass, white painted lines from a
+1 cm ground texture), the barrels (vertical cylinders with a top cap, orange-and-white
+striped or plain), walls and boxes (vertical prisms, slab test) and otherwise shows the sky.
+Solids are intersected only inside the pixel box their projection covers, so a 640x480
+frame takes a few milliseconds. The result is exact to the pixel, which is what lets the
+vision mapper be tested against the world's true geometry.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from optctl.messages import Image, Status
+from optctl.node import Node
+from optctl.params import CameraParams, RobotProfile
+from perception.vision.camera_model import CameraModel, Intrinsics, intrinsics_for
+from robot_io.sim.world import World, rectangle, wall_quad
+
+GRASS_BGR = np.array([45, 125, 55], dtype=np.float32)
+LINE_BGR = np.array([235, 235, 235], dtype=np.float32)
+ORANGE_BGR = np.array([0, 105, 250], dtype=np.float32)
+WHITE_BGR = np.array([240, 240, 240], dtype=np.float32)
+GRAY_BGR = np.array([120, 120, 120], dtype=np.float32)
+COLORS = {"orange": ORANGE_BGR, "white": WHITE_BGR, "gray": GRAY_BGR}
+#: an IGVC barrel, bottom to top: orange, white, orange, white, orange (fractions of height)
+STRIPES = (0.0, 0.24, 0.4, 0.6, 0.76, 1.0)
+TEXTURE_M = 0.01
+
+
+class GroundTexture:
+    """Grass with a little per-patch variation and the painted lines, 1 cm per texel."""
+
+    def __init__(self, world: World, seed: int = 0):
+        import cv2
+
+        xmin, ymin, xmax, ymax = world.bounds
+        self.x0, self.y0 = xmin - 5.0, ymin - 5.0
+        w = int(math.ceil((xmax - xmin + 10.0) / TEXTURE_M))
+        h = int(math.ceil((ymax - ymin + 10.0) / TEXTURE_M))
+        self.lines = np.zeros((h, w), dtype=np.uint8)
+        shift = 4  # sub-texel precision of the drawn outlines
+        for line in world.lines:
+            pts = (np.asarray(line.points) - (self.x0, self.y0)) / TEXTURE_M
+            half = line.width_m / 2 / TEXTURE_M
+            for a, b in zip(pts[:-1], pts[1:], strict=True):
+                d = b - a
+                n = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-12) * half
+                quad = np.array([a + n, b + n, b - n, a - n])
+                cv2.fillPoly(self.lines, [np.round(quad * (1 << shift)).astype(np.int32)], 1,
+                             shift=shift)
+            for p in pts:  # round joints, as a painted polyline has
+                cv2.circle(self.lines, tuple(np.round(p * (1 << shift)).astype(int)),
+                           int(round(half * (1 << shift))), 1, -1, shift=shift)
+        rng = np.random.default_rng(seed)
+        self.noise = rng.normal(0.0, 1.0, (256, 256)).astype(np.float32)
+        self.noise = cv2.GaussianBlur(self.noise, (0, 0), 1.0) * 12.0
+
+    def colour(self, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+        """BGR (N, 3) float of ground points."""
+        col = np.floor((gx - self.x0) / TEXTURE_M).astype(np.int64)
+        row = np.floor((gy - self.y0) / TEXTURE_M).astype(np.int64)
+        h, w = self.lines.shape
+        inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        paint = np.zeros(gx.shape, dtype=bool)
+        paint[inside] = self.lines[row[inside], col[inside]] > 0
+        # grass patches of ~4 cm, tiled over the ground
+        shade = self.noise[(row // 4) % 256, (col // 4) % 256]
+        out = GRASS_BGR + shade[:, None]
+        out[paint] = LINE_BGR
+        return out
+
+
+def _sky(dz: np.ndarray) -> np.ndarray:
+    """Sky colour by elevation: pale at the horizon, deeper blue above."""
+    a = np.clip(dz, 0.0, 1.0)[:, None]
+    return np.array([235, 215, 200], np.float32) * (1 - a) + np.array([200, 140, 90],
+                                                                      np.float32) * a
+
+
+class CameraRenderer:
+    """Renders ``world`` as the camera on a robot at a given pose sees it."""
+
+    def __init__(self, intrinsics: Intrinsics, mount, world: World, seed: int = 0):
+        self.model = CameraModel(intrinsics, mount)
+        self.world = world
+        self.rays = self.model.pixel_rays().reshape(-1, 3)
+        self.texture = GroundTexture(world, seed)
+        self.max_distance_m = 200.0
+
+    def _camera_in_world(self, x: float, y: float, psi: float):
+        c, s = math.cos(psi), math.sin(psi)
+        px, py, pz = self.model.position
+        origin = np.array([x + c * px - s * py, y + s * px + c * py, pz])
+        r = self.rays
+        dirs = np.column_stack([c * r[:, 0] - s * r[:, 1], s * r[:, 0] + c * r[:, 1], r[:, 2]])
+        return origin, dirs
+
+    def _pixel_box(self, points_world: np.ndarray, origin, psi: float):
+        """Index arrays of the pixels inside the projection's box (None if off-image)."""
+        c, s = math.cos(psi), math.sin(psi)
+        rel = points_world - origin
+        base = np.column_stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1],
+                                rel[:, 2]]) + self.model.position
+        uv, front = self.model.project(base)
+        if not front.any():
+            return None
+        intr = self.model.intrinsics
+        if not front.all():  # partly behind the camera: its box may reach any edge
+            u0, v0, u1, v1 = 0, 0, intr.width, intr.height
+        else:
+            u0 = max(0, int(math.floor(uv[:, 0].min())) - 2)
+            v0 = max(0, int(math.floor(uv[:, 1].min())) - 2)
+            u1 = min(intr.width, int(math.ceil(uv[:, 0].max())) + 3)
+            v1 = min(intr.height, int(math.ceil(uv[:, 1].max())) + 3)
+        if u0 >= u1 or v0 >= v1:
+            return None
+        vv, uu = np.mgrid[v0:v1, u0:u1]
+        return (vv * intr.width + uu).ravel()
+
+    def render(self, x: float, y: float, psi: float, t: float = 0.0) -> np.ndarray:
+        """A BGR uint8 frame for the robot at (x, y, psi) at time ``t``."""
+        intr = self.model.intrinsics
+        origin, dirs = self._camera_in_world(x, y, psi)
+        n = len(dirs)
+        depth = np.full(n, np.inf)
+        colour = np.empty((n, 3), dtype=np.float32)
+        dz = dirs[:, 2]
+        ground = dz < -1e-9
+        tg = np.where(ground, -origin[2] / np.where(ground, dz, -1.0), np.inf)
+        ground &= tg < self.max_distance_m
+        gi = np.nonzero(ground)[0]
+        depth[gi] = tg[gi]
+        colour[gi] = self.texture.colour(origin[0] + tg[gi] * dirs[gi, 0],
+                                         origin[1] + tg[gi] * dirs[gi, 1])
+        si = np.nonzero(~ground)[0]
+        colour[si] = _sky(dz[si])
+        for circle in self.world.barrels_at(t):
+            self._cylinder(circle, origin, dirs, psi, depth, colour)
+        for quad, height, bgr in self._prisms(t):
+            self._prism(quad, height, bgr, origin, dirs, psi, depth, colour)
+        return np.clip(colour, 0, 255).astype(np.uint8).reshape(intr.height, intr.width, 3)
+
+    # -- solids ---------------------------------------------------------------------------
+    def _prisms(self, t: float):
+        for wall in self.world.walls:
+            yield wall_quad(wall), wall.height_m, GRAY_BGR
+        for box in self.world.boxes:
+            yield (rectangle(box.x, box.y, box.size[0], box.size[1], box.yaw), box.height_m,
+                   COLORS.get(box.color, GRAY_BGR))
+        for m, mx, my in self.world.dynamic_at(t):
+            if m.shape == "box":
+                yield (rectangle(mx, my, m.size[0], m.size[1], m.yaw), m.height_m,
+                       COLORS.get(m.color, GRAY_BGR))
+
+    def _cylinder(self, circle, origin, dirs, psi, depth, colour) -> None:
+        cx, cy, r, h = circle.x, circle.y, circle.radius_m, circle.height_m
+        if math.hypot(cx - origin[0], cy - origin[1]) > self.max_distance_m:
+            return
+        a = np.linspace(0, 2 * math.pi, 24, endpoint=False)
+        ring = np.column_stack([cx + r * 1.05 * np.cos(a), cy + r * 1.05 * np.sin(a)])
+        corners = np.vstack([np.column_stack([ring, np.zeros(24)]),
+                             np.column_stack([ring, np.full(24, h)])])
+        idx = self._pixel_box(corners, origin, psi)
+        if idx is None:
+            return
+        d = dirs[idx]
+        ox, oy = origin[0] - cx, origin[1] - cy
+        qa = d[:, 0] ** 2 + d[:, 1] ** 2
+        qb = 2 * (ox * d[:, 0] + oy * d[:, 1])
+        qc = ox * ox + oy * oy - r * r
+        disc = qb * qb - 4 * qa * qc
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t_side = (-qb - np.sqrt(disc)) / (2 * qa)
+        z_side = origin[2] + t_side * d[:, 2]
+        side = (disc >= 0) & (t_side > 0) & (z_side >= 0) & (z_side <= h)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t_cap = (h - origin[2]) / d[:, 2]
+        px, py = ox + t_cap * d[:, 0], oy + t_cap * d[:, 1]
+        cap = (t_cap > 0) & (px * px + py * py <= r * r) & ~side
+        t_hit = np.where(side, t_side, np.where(cap, t_cap, np.inf))
+        win = t_hit < depth[idx]
+        if not win.any():
+            return
+        sel = idx[win]
+        depth[sel] = t_hit[win]
+        base = COLORS.get(circle.color, ORANGE_BGR)
+        out = np.broadcast_to(base, (len(sel), 3)).copy()
+        if circle.color == "orange":
+            band = np.searchsorted(STRIPES, np.clip(z_side[win] / max(h, 1e-9), 0, 1),
+                                   side="right") - 1
+            white = side[win] & (band % 2 == 1)
+            out[white] = WHITE_BGR
+        # a little Lambertian shading across the barrel, as the sun gives
+        hx, hy = ox + t_hit[win] * d[win, 0], oy + t_hit[win] * d[win, 1]
+        shade = np.where(side[win], 0.8 + 0.2 * (hx * 0.6 + hy * 0.8) / r, 1.0)
+        colour[sel] = out * shade[:, None].astype(np.float32)
+
+    def _prism(self, quad, height, bgr, origin, dirs, psi, depth, colour) -> None:
+        corners = np.vstack([np.column_stack([quad, np.zeros(4)]),
+                             np.column_stack([quad, np.full(4, height)])])
+        if np.min(np.hypot(quad[:, 0] - origin[0], quad[:, 1] - origin[1])) > \
+                self.max_distance_m:
+            return
+        idx = self._pixel_box(corners, origin, psi)
+        if idx is None:
+            return
+        d = dirs[idx]
+        centre = quad.mean(axis=0)
+        ex = quad[1] - quad[0]
+        ey = quad[3] - quad[0]
+        lx, ly = np.linalg.norm(ex), np.linalg.norm(ey)
+        ux, uy = ex / lx, ey / ly
+        o = origin[:2] - centre
+        ro = np.array([o @ ux, o @ uy, origin[2] - height / 2])
+        rd = np.column_stack([d[:, :2] @ ux, d[:, :2] @ uy, d[:, 2]])
+        half = np.array([lx / 2, ly / 2, height / 2])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = (-half - ro) / rd
+            t2 = (half - ro) / rd
+        t_near = np.nanmax(np.minimum(t1, t2), axis=1)
+        t_far = np.nanmin(np.maximum(t1, t2), axis=1)
+        hit = (t_near <= t_far) & (t_near > 0)
+        t_hit = np.where(hit, t_near, np.inf)
+        win = t_hit < depth[idx]
+        sel = idx[win]
+        depth[sel] = t_hit[win]
+        colour[sel] = bgr
+
+
+class SimCamera(Node):
+    """Simulated camera driver: renders the true robot pose (``model.state``) at its rate.
+
+    Same output as :class:`robot_io.camera.CameraDriver`: ``Image`` on ``topic`` stamped
+    with the simulated clock, and a latched status on ``topic + "/status"``.
+    """
+
+    def __init__(self, params: CameraParams, profile: RobotProfile, world: World, model, *,
+                 topic: str = "camera/image", name: str = "sim_camera", seed: int = 0,
+                 intrinsics: Intrinsics | None = None):
+        super().__init__(name, rate_hz=params.rate_hz)
+        self.params = params
+        self.model = model
+        intrinsics = intrinsics or intrinsics_for(params)
+        self.renderer = CameraRenderer(intrinsics, profile.camera_mount, world, seed)
+        self.frame_id = name
+        self.out = self.advertise(topic)
+        self.status_out = self.advertise(topic + "/status", latched=True)
+        self.frames = 0
+
+    def step(self, now: float) -> None:
+        s = self.model.state
+        frame = self.renderer.render(s.x, s.y, s.psi, now)
+        self.out.publish(Image(stamp=now, data=frame, frame_id=self.frame_id))
+        self.frames += 1
+        if self.frames == 1:
+            self.status_out.publish(Status(now, self.name, "streaming", "simulated",
+                                           (("frames", self.frames),)))

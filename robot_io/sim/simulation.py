@@ -1,0 +1,104 @@
+"""Assemble the simulator: a world, the robot model, the physics node and the sensors.
+
+``build_simulation(world, config, seed)`` gives a :class:`Simulation` whose ``nodes`` (in
+a fixed order: physics first, so sensors stepped at the same instant see the new state) go
+to an executor beside the stack's nodes. All randomness comes from one
+``numpy.random.SeedSequence(seed)``, spawned per component in a fixed order that does not
+depend on which sensors are switched on, so a seed names one run bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from optctl.errors import UserError
+from optctl.messages import GroundTruth
+from optctl.node import Node
+from optctl.params import Config
+from robot_io.sim.robot import DiffDriveModel, SimRobot
+from robot_io.sim.scene import Pose2D
+from robot_io.sim.sensors import SimGps, SimLidar, SimOdometry, SimSonar
+from robot_io.sim.world import World
+
+#: seed streams, in spawn order (never reorder: it would change every seeded run)
+COMPONENTS = ("robot", "lidar", "sonar", "gps", "odometry")
+SENSORS = ("odometry", "lidar", "sonar", "gps")
+
+
+@dataclass
+class Simulation:
+    world: World
+    robot: DiffDriveModel
+    robot_node: SimRobot
+    nodes: list[Node]
+    lidar: SimLidar | None = None
+    sonar: SimSonar | None = None
+    gps: SimGps | None = None
+    odometry: SimOdometry | None = None
+    rngs: dict[str, np.random.Generator] = field(default_factory=dict)
+
+    @property
+    def collisions(self) -> int:
+        """Contacts of the footprint with the world so far."""
+        return self.robot_node.collisions
+
+    @property
+    def in_contact(self) -> bool:
+        return self.robot_node.in_contact
+
+    def ground_truth(self, stamp: float | None = None) -> GroundTruth:
+        s = self.robot.state
+        return GroundTruth(stamp=self.robot.time_s if stamp is None else stamp, x=s.x, y=s.y,
+                           psi=s.psi, speed=s.speed, spin=s.spin,
+                           collided=self.robot_node.in_contact)
+
+    def distance_to(self, x: float, y: float) -> float:
+        s = self.robot.state
+        return math.hypot(x - s.x, y - s.y)
+
+
+def _as_pose(start) -> Pose2D:
+    if isinstance(start, Pose2D):
+        return start
+    x, y, *rest = start
+    return Pose2D(x=float(x), y=float(y), psi=float(rest[0]) if rest else 0.0)
+
+
+def build_simulation(world: World, config: Config, seed: int = 0, start=None,
+                     sensors: tuple[str, ...] = SENSORS) -> Simulation:
+    """The simulator's nodes for ``world``, robot at ``start`` (Pose2D or (x, y[, psi]);
+    default: the world's start pose). ``sensors`` picks from ``SENSORS``."""
+    unknown = set(sensors) - set(SENSORS)
+    if unknown:
+        raise UserError(f"unknown simulated sensor(s): {', '.join(sorted(unknown))}")
+    pose = _as_pose(start) if start is not None else world.start
+    if pose is None:
+        raise UserError(f"world {world.name!r} has no start pose: give one (--start x,y,psi)")
+    profile, params = config.robot, config.sim
+    if world.collides_pose(profile.footprint, pose.x, pose.y, pose.psi, 0.0):
+        raise UserError(f"start pose ({pose.x:g}, {pose.y:g}, {pose.psi:g}) puts the robot's "
+                        f"footprint into an obstacle of world {world.name!r}")
+    streams = np.random.SeedSequence(seed).spawn(len(COMPONENTS))
+    rngs = {name: np.random.default_rng(s) for name, s in zip(COMPONENTS, streams, strict=True)}
+    model = DiffDriveModel(profile, lag_s=params.actuator_lag_s,
+                           wheel_noise=params.wheel_slip_noise, rng=rngs["robot"])
+    model.reset(pose.x, pose.y, pose.psi)
+    robot_node = SimRobot(params, profile, world, model)
+    sim = Simulation(world=world, robot=model, robot_node=robot_node, nodes=[robot_node],
+                     rngs=rngs)
+    if "odometry" in sensors:
+        sim.odometry = SimOdometry(params.odometry, profile, model, rngs["odometry"])
+        sim.nodes.append(sim.odometry)
+    if "lidar" in sensors:
+        sim.lidar = SimLidar(params.lidar, profile, world, model, rngs["lidar"])
+        sim.nodes.append(sim.lidar)
+    if "sonar" in sensors:
+        sim.sonar = SimSonar(params.sonar, profile, world, model, rngs["sonar"])
+        sim.nodes.append(sim.sonar)
+    if "gps" in sensors:
+        sim.gps = SimGps(params.gps, profile, model, rngs["gps"])
+        sim.nodes.append(sim.gps)
+    return sim

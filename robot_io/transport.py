@@ -1,0 +1,222 @@
+"""Topics across processes and machines over Zenoh, as ROS 2 CDR.
+
+A :class:`ZenohBridge` is an ordinary node: it forwards the local topics it is told to
+export (key ``<prefix>/<topic>``, the ROS type name in the attachment) and republishes the
+remote topics it imports on the local bus, so nodes never know whether a peer is in the same
+process. C-space grids never travel whole: the sender keeps the last grid it sent and ships
+only the changed tiles, zlib-compressed (the seed's warning about maps over WiFi); the
+receiver reassembles the full grid. Defaults are safe: listen on 127.0.0.1, multicast
+scouting off; TLS endpoints when certificate files are configured.
+"""
+
+from __future__ import annotations
+
+import json
+import zlib
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from optctl.errors import FormatError, UserError
+from optctl.messages import CSpaceGrid
+from optctl.node import Node
+from optctl.params import TransportParams
+from robot_io import ros
+
+GRID_TILES = f"{ros.PACKAGE}/msg/GridTiles"
+GRID_ENCODING = GRID_TILES + "+zlib"
+
+
+def zenoh_config(params: TransportParams, listen: tuple[str, ...] | None = None,
+                 connect: tuple[str, ...] | None = None):
+    import zenoh
+
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(params.mode))
+    config.insert_json5("scouting/multicast/enabled", json.dumps(params.multicast_scouting))
+    config.insert_json5("listen/endpoints", json.dumps(list(
+        params.listen if listen is None else listen)))
+    config.insert_json5("connect/endpoints", json.dumps(list(
+        params.connect if connect is None else connect)))
+    if params.tls_root_ca:
+        tls = {"root_ca_certificate": params.tls_root_ca}
+        if params.tls_certificate and params.tls_private_key:
+            tls |= {"listen_certificate": params.tls_certificate,
+                    "listen_private_key": params.tls_private_key,
+                    "connect_certificate": params.tls_certificate,
+                    "connect_private_key": params.tls_private_key,
+                    "enable_mtls": True}
+        config.insert_json5("transport/link/tls", json.dumps(tls))
+    return config
+
+
+def open_session(params: TransportParams, **endpoints):
+    import zenoh
+
+    try:
+        return zenoh.open(zenoh_config(params, **endpoints))
+    except zenoh.ZError as problem:
+        text = str(problem)
+        if "Address already in use" in text:
+            raise UserError(f"Zenoh cannot listen on {', '.join(params.listen)}: port already "
+                            "in use (another optctl process?)") from None
+        raise UserError(f"Zenoh session failed: {text.split(' at /')[0]}") from None
+
+
+class TileEncoder:
+    """Sender side of a grid topic: the tiles that changed since the last grid sent."""
+
+    def __init__(self, tile_size: int, level: int):
+        self.tile = tile_size
+        self.level = level
+        self.last: CSpaceGrid | None = None
+        self.raw_bytes = 0
+        self.sent_bytes = 0
+
+    def encode(self, grid: CSpaceGrid) -> bytes | None:
+        last = self.last
+        reset = last is None or (last.cells.shape != grid.cells.shape
+                                 or last.origin_x != grid.origin_x
+                                 or last.origin_y != grid.origin_y
+                                 or last.resolution_m != grid.resolution_m)
+        cells = grid.cells
+        t = self.tile
+        h, w = cells.shape
+        rows, cols = -(-h // t), -(-w // t)
+        padded = np.full((rows * t, cols * t), -1, dtype=np.int8)
+        padded[:h, :w] = cells
+        blocks = padded.reshape(rows, t, cols, t).swapaxes(1, 2)
+        if reset:
+            changed = (blocks != -1).any(axis=(2, 3))
+        else:
+            before = np.full_like(padded, -1)
+            before[:h, :w] = last.cells
+            changed = (blocks != before.reshape(rows, t, cols, t).swapaxes(1, 2)).any(
+                axis=(2, 3))
+        self.last = grid
+        if not reset and not changed.any():
+            return None
+        update = ros._t("map_msgs/msg/OccupancyGridUpdate")
+        header = ros._header(grid.stamp, "map")
+        tiles = []
+        for r, c in zip(*np.nonzero(changed), strict=True):
+            row0, col0 = int(r) * t, int(c) * t
+            tile = cells[row0:row0 + t, col0:col0 + t]
+            tiles.append(update(header=header, x=col0, y=row0, width=tile.shape[1],
+                                height=tile.shape[0], data=np.ascontiguousarray(tile).ravel()))
+        message = ros._t(GRID_TILES)(header=header, resolution=grid.resolution_m,
+                                     origin_x=grid.origin_x, origin_y=grid.origin_y,
+                                     width=w, height=h, reset=reset, tiles=tiles)
+        data = bytes(ros.typestore().serialize_cdr(message, GRID_TILES))
+        packed = zlib.compress(data, self.level)
+        self.raw_bytes += cells.nbytes
+        self.sent_bytes += len(packed)
+        return packed
+
+
+class TileDecoder:
+    """Receiver side: applies tile batches to the grid it holds."""
+
+    def __init__(self):
+        self.cells: np.ndarray | None = None
+
+    def decode(self, payload: bytes) -> CSpaceGrid:
+        try:
+            data = zlib.decompress(payload)
+            message = ros.typestore().deserialize_cdr(data, GRID_TILES)
+        except Exception as problem:
+            raise FormatError(f"malformed grid tiles: {problem}") from None
+        if message.reset or self.cells is None or self.cells.shape != (message.height,
+                                                                        message.width):
+            self.cells = np.full((message.height, message.width), -1, dtype=np.int8)
+        for tile in message.tiles:
+            self.cells[tile.y:tile.y + tile.height, tile.x:tile.x + tile.width] = np.asarray(
+                tile.data, np.int8).reshape(tile.height, tile.width)
+        return CSpaceGrid(ros._seconds(message.header), float(message.resolution),
+                          message.origin_x, message.origin_y, self.cells)
+
+
+class ZenohBridge(Node):
+    """Exports local topics to Zenoh and imports remote ones onto the local bus."""
+
+    def __init__(self, params: TransportParams, export: tuple[str, ...],
+                 import_: tuple[str, ...], *, session=None, rate_hz: float = 200.0,
+                 latched: tuple[str, ...] = (), name: str = "zenoh_bridge"):
+        super().__init__(name, rate_hz=rate_hz)
+        overlap = set(export) & set(import_)
+        if overlap:
+            raise UserError(f"a topic cannot be both exported and imported: {sorted(overlap)}")
+        self.params = params
+        self.prefix = params.key_prefix
+        self.session = session if session is not None else open_session(params)
+        self._own_session = session is None
+        self.exports = {topic: self.subscribe(topic, depth=100) for topic in export}
+        self.imports = {topic: self.advertise(topic, latched=topic in latched)
+                        for topic in import_}
+        self._publishers = {topic: self.session.declare_publisher(f"{self.prefix}/{topic}")
+                            for topic in export}
+        self._encoders: dict[str, TileEncoder] = {}
+        self._decoders: dict[str, TileDecoder] = {}
+        self._inbox: deque = deque()
+        self._subscribers = [
+            self.session.declare_subscriber(f"{self.prefix}/{topic}",
+                                            lambda sample, topic=topic: self._inbox.append(
+                                                (topic, sample)))
+            for topic in import_]
+        self.sent: dict[str, int] = {}
+        self.received: dict[str, int] = {}
+        self.rejected: dict[str, int] = {}
+
+    def _encode(self, topic: str, message: Any) -> tuple[str, bytes] | None:
+        if isinstance(message, CSpaceGrid):
+            encoder = self._encoders.setdefault(
+                topic, TileEncoder(self.params.tile_size, self.params.compression_level))
+            payload = encoder.encode(message)
+            return None if payload is None else (GRID_ENCODING, payload)
+        return ros.serialize(message)
+
+    def _decode(self, topic: str, sample) -> Any:
+        kind_name = sample.attachment.to_bytes().decode() if sample.attachment else ""
+        payload = sample.payload.to_bytes()
+        if kind_name == GRID_ENCODING:
+            return self._decoders.setdefault(topic, TileDecoder()).decode(payload)
+        kind = ros.kind_for(topic, kind_name)
+        if kind is None:
+            raise FormatError(f"no optctl message for ROS type {kind_name!r}")
+        return ros.deserialize(payload, kind_name, kind)
+
+    def step(self, now: float) -> None:
+        for topic, sub in self.exports.items():
+            for message in sub.take():
+                if type(message) not in ros.CONVERSIONS:
+                    self.rejected[topic] = self.rejected.get(topic, 0) + 1
+                    continue
+                encoded = self._encode(topic, message)
+                if encoded is None:
+                    continue
+                ros_type, payload = encoded
+                self._publishers[topic].put(payload, attachment=ros_type.encode())
+                self.sent[topic] = self.sent.get(topic, 0) + 1
+        inbox = self._inbox
+        while inbox:
+            topic, sample = inbox.popleft()
+            try:
+                message = self._decode(topic, sample)
+            except FormatError:
+                self.rejected[topic] = self.rejected.get(topic, 0) + 1
+                continue
+            self.received[topic] = self.received.get(topic, 0) + 1
+            self.imports[topic].publish(message)
+
+    def bytes_saved(self) -> dict[str, tuple[int, int]]:
+        """Per grid topic: (bytes of the whole grids, bytes actually sent)."""
+        return {t: (e.raw_bytes, e.sent_bytes) for t, e in self._encoders.items()}
+
+    def close(self) -> None:
+        for sub in self._subscribers:
+            sub.undeclare()
+        for pub in self._publishers.values():
+            pub.undeclare()
+        if self._own_session:
+            self.session.close()
