@@ -82,20 +82,45 @@ def build_linearization(dt_s: float, lag_s: float, substeps: int = 2):
 
 @functools.lru_cache(maxsize=8)
 def horizon_function(horizon: int, dt_s: float, lag_s: float):
-    """The stage function mapped over the horizon, compiled once per process and shape."""
+    """(xi0, x_lin, u_lin, p) -> (G, f, A, B, c) over the whole horizon, built once.
+
+    Stage k is linearised at column k of ``x_lin``/``u_lin`` with reference ``p[:, k]``;
+    the predicted states 1..N are then X = G·U + f (the condensed dynamics). Compiled to C
+    when a compiler is present (microseconds per call), else run by casadi's interpreter.
+    """
     import casadi as ca
 
-    mapped = build_linearization(dt_s, lag_s, substeps=max(1, math.ceil(dt_s / lag_s))
-                                 ).map(horizon)
-    inputs = mapped.mx_in()
+    stage = build_linearization(dt_s, lag_s, substeps=max(1, math.ceil(dt_s / lag_s)))
+    n = horizon
+    xi0 = ca.SX.sym("xi0", NX)
+    x_lin = ca.SX.sym("x_lin", NX, n)
+    u_lin = ca.SX.sym("u_lin", NU, n)
+    p = ca.SX.sym("p", NU, n)
+    a_all, b_all, c_all, g_rows, f_rows = [], [], [], [], []
+    g_prev = ca.SX.zeros(NX, NU * n)
+    f_prev = xi0
+    for k in range(n):
+        a, b, c = stage(x_lin[:, k], u_lin[:, k], p[:, k])
+        g_k = a @ g_prev
+        g_k[:, NU * k:NU * k + NU] = g_k[:, NU * k:NU * k + NU] + b
+        f_prev = a @ f_prev + c
+        g_prev = g_k
+        a_all.append(a)
+        b_all.append(b)
+        c_all.append(c)
+        g_rows.append(g_k)
+        f_rows.append(f_prev)
+    outputs = [ca.densify(ca.vertcat(*g_rows)), ca.vertcat(*f_rows), ca.horzcat(*a_all),
+               ca.horzcat(*b_all), ca.horzcat(*c_all)]
+    inputs = [xi0, x_lin, u_lin, p]
     try:
-        return ca.Function("mpc_stages", inputs, mapped.call(inputs),
+        return ca.Function("mpc_horizon", inputs, outputs,
                            {"jit": True, "compiler": "shell", "jit_cleanup": True,
-                            "jit_options": {"flags": ["-O2"], "verbose": False}})
+                            "jit_options": {"flags": ["-O1"], "verbose": False}})
     except RuntimeError as problem:  # no C compiler: casadi's virtual machine is slower
         log.warning("casadi JIT unavailable (%s); MPC linearisation runs interpreted",
                     str(problem).splitlines()[0])
-        return mapped
+        return ca.Function("mpc_horizon", inputs, outputs)
 
 
 @dataclass
@@ -119,16 +144,20 @@ class MpcController:
         self.solves = 0
         self._function = horizon_function(n, self.dt_s, self.lag_s)
         buffer, self._evaluate = self._function.buffer()
-        # casadi is column-major: a (NX, n) argument is an (n, NX) C-ordered array
+        # casadi is column-major: an (r, c) casadi matrix is a C-ordered (c, r) array
+        self._xi0 = np.zeros(NX)
         self._x_lin = np.zeros((n, NX))
         self._u_lin = np.zeros((n, NU))
         self._p_ref = np.zeros((n, NU))
+        self._g_out = np.zeros((NU * n, NX * n))  # G transposed
+        self._f_out = np.zeros(NX * n)
         self._a_out = np.zeros((n * NX, NX))  # A_k transposed, stacked
         self._b_out = np.zeros((n * NU, NX))
         self._c_out = np.zeros((n, NX))
-        for i, array in enumerate((self._x_lin, self._u_lin, self._p_ref)):
+        for i, array in enumerate((self._xi0, self._x_lin, self._u_lin, self._p_ref)):
             buffer.set_arg(i, memoryview(array))
-        for i, array in enumerate((self._a_out, self._b_out, self._c_out)):
+        for i, array in enumerate((self._g_out, self._f_out, self._a_out, self._b_out,
+                                   self._c_out)):
             buffer.set_res(i, memoryview(array))
         self._buffer = buffer  # keeps the memory views alive
         self._build_qp()
@@ -137,7 +166,7 @@ class MpcController:
         self._warm = None
         self.speed_est = 0.0  # actual speed/spin behind the lag, from our own commands
         self.spin_est = 0.0
-        self.last_stage = None  # (A, B, c, xi0, u_ref, u_prev) of the last step
+        self.last_stage = None  # (xi0, u_ref, u_prev) of the last step
 
     # -- QP structure ------------------------------------------------------------------------
     def _build_qp(self) -> None:
@@ -194,12 +223,13 @@ class MpcController:
         self.solver = osqp.OSQP()
         self.solver.setup(self._p_matrix, np.zeros(self.n_var), self._a_matrix, self._l,
                           self._u_vec, verbose=False, warm_starting=True, polishing=False,
-                          eps_abs=1e-4, eps_rel=1e-4, max_iter=self.max_iter,
-                          time_limit=self.time_budget_s, check_termination=5)
+                          eps_abs=1e-3, eps_rel=1e-3, max_iter=self.max_iter,
+                          time_limit=self.time_budget_s, check_termination=5,
+                          adaptive_rho_interval=25)
 
     # -- one step ----------------------------------------------------------------------------
     def _linearize(self, xi0: np.ndarray, u_ref: np.ndarray):
-        """Stage matrices around the last prediction (the reference on a cold start)."""
+        """Condensed dynamics (G, f) around the last prediction (the reference when cold)."""
         if self._x_bar is None:
             self._x_lin[:, :3] = 0.0
             self._x_lin[:, 3:] = u_ref
@@ -208,26 +238,16 @@ class MpcController:
             self._x_lin[1:] = self._x_bar[:-1]
             self._u_lin[:] = self._u_bar
         self._x_lin[0] = xi0
+        self._xi0[:] = xi0
         self._p_ref[:] = u_ref
         self._evaluate()
-        a = self._a_out.reshape(self.horizon, NX, NX).transpose(0, 2, 1)
-        b = self._b_out.reshape(self.horizon, NU, NX).transpose(0, 2, 1)
-        return a, b, self._c_out
+        return self._g_out.T, self._f_out
 
-    def _condense(self, a, b, c, xi0):
-        """X = G U + f: predicted states 1..n as an affine function of the inputs."""
+    def stages(self):
+        """(A, B, c) of the last linearisation as (n, NX, NX), (n, NX, NU), (n, NX)."""
         n = self.horizon
-        g = np.zeros((n, NX, NU * n))
-        f = np.zeros((n, NX))
-        g_prev = np.zeros((NX, NU * n))
-        f_prev = xi0
-        for k in range(n):
-            g_k = a[k] @ g_prev
-            g_k[:, NU * k:NU * k + NU] += b[k]
-            f_prev = a[k] @ f_prev + c[k]
-            g[k], f[k] = g_k, f_prev
-            g_prev = g_k
-        return g.reshape(n * NX, NU * n), f.reshape(-1)
+        return (self._a_out.reshape(n, NX, NX).transpose(0, 2, 1).copy(),
+                self._b_out.reshape(n, NU, NX).transpose(0, 2, 1).copy(), self._c_out.copy())
 
     def command(self, pose: Pose, ref: Reference, last: tuple[float, float]) -> Command:
         start = time.perf_counter()
@@ -240,8 +260,7 @@ class MpcController:
         u_ref = np.column_stack([np.asarray(ref.speed, dtype=float)[:n],
                                  np.asarray(ref.spin_rate, dtype=float)[:n]])
         last_arr = np.asarray(last, dtype=float)
-        a, b, c = self._linearize(xi0, u_ref)
-        g, f = self._condense(a, b, c, xi0)
+        g, f = self._linearize(xi0, u_ref)
         gw = self._q_sqrt * g
         hessian = gw.T @ gw + self._h_fixed
         gradient = gw.T @ (self._q_sqrt[:, 0] * f) - self._r * u_ref.reshape(-1)
@@ -250,7 +269,7 @@ class MpcController:
         m = NU * n
         l[m:m + NU] = self._rate_lo0 + last_arr
         u[m:m + NU] = self._rate_hi0 + last_arr
-        self.last_stage = (a.copy(), b.copy(), c.copy(), xi0, u_ref.copy(), last_arr)
+        self.last_stage = (xi0, u_ref.copy(), last_arr)
         self.solver.update(Px=hessian[self._triu_rows, self._triu_cols], q=gradient, l=l, u=u)
         if self._warm is not None:
             self.solver.warm_start(x=self._warm[0], y=self._warm[1])
@@ -288,8 +307,8 @@ class MpcController:
 
     def qp(self):
         """The last step's QP in OSQP form (P upper, q, A, l, u), for cross-checks."""
-        a, b, c, xi0, u_ref, last = self.last_stage
-        g, f = self._condense(a, b, c, xi0)
+        xi0, u_ref, last = self.last_stage
+        g, f = self._g_out.T, self._f_out
         gw = self._q_sqrt * g
         hessian = gw.T @ gw + self._h_fixed
         gradient = gw.T @ (self._q_sqrt[:, 0] * f) - self._r * u_ref.reshape(-1)

@@ -223,6 +223,9 @@ class LidarMapperParams:
     max_range_m: float = param(40.0, lo=0.1, hi=1000.0,
                                doc="returns further away clear only, like no-return")
     expected_beams: int = param(0, lo=0, hi=100000, doc="0: any beam count")
+    hit_margin_m: float = param(0.1, lo=0.0, hi=10.0,
+                                doc="a return's ray clears nothing this close to its end "
+                                    "(keeps walls seen at grazing angles)")
 
 
 @dataclass(frozen=True)
@@ -239,16 +242,35 @@ class SonarMapperParams:
 
 @dataclass(frozen=True)
 class PlannerParams:
+    rate_hz: float = param(10.0, lo=0.0, hi=1000.0, open_lo=True)
     unknown_is_free: bool = param(True)
     goal_tolerance_m: float = param(0.0, lo=0.0, hi=100.0,
                                     doc="move a blocked goal to the nearest free pose "
                                         "within this distance (0: report it instead)")
     min_turn_radius_m: float = param(0.5, lo=0.0, hi=100.0)
+    lethal_cost: int = param(100, lo=1, hi=100, doc="C-space cost the robot's centre "
+                                                    "may not enter")
+    cost_weight: float = param(1.0, lo=0.0, hi=100.0,
+                               doc="step cost = length * (1 + cost_weight * cost / 100)")
+    heuristic_weight: float = param(2.0, lo=1.0, hi=10.0,
+                                    doc="weighted A* (path at most this factor longer "
+                                        "than the cost-optimal one)")
+    slow_cost: int = param(50, lo=0, hi=100, doc="segments touching this cost get "
+                                                 "slow_speed_factor")
+    slow_speed_factor: float = param(0.5, lo=0.05, hi=1.0)
+    bug_follow_m: float = param(5.0, lo=0.0, hi=1000.0,
+                                doc="boundary following appended to a partial path")
 
 
 @dataclass(frozen=True)
 class CrawlerParams:
     rate_hz: float = param(50.0, lo=10.0, hi=1000.0)
+    snap_tolerance: float = param(1e-4, lo=0.0, hi=0.1,
+                                  doc="m (rad on spins): at rest this close to a segment's "
+                                      "end, go on to the next")
+    max_step_s: float = param(0.2, lo=0.001, hi=10.0, open_lo=True,
+                              doc="longest time step integrated at once (a stalled clock "
+                                  "must not fling the desired pose ahead)")
 
 
 @dataclass(frozen=True)
@@ -344,13 +366,13 @@ class VisionMapperParams:
     line_contrast_min: int = param(12, lo=0, hi=255)
     line_min_length_frac: float = param(0.045, lo=0.0, hi=1.0)
     max_range_m: float = param(8.0, lo=0.5, hi=100.0, doc="farther ground is ignored")
-    lowpass_sigma_m: float = param(0.05, lo=0.0, hi=2.0, doc="spatial low-pass of hits")
-    forget_time_s: float = param(30.0, lo=0.0, hi=1e6, open_lo=True,
-                                 doc="time constant of forgetting")
-    lethal_ratio: float = param(0.4, lo=0.0, hi=1.0, open_lo=True,
-                                doc="hit ratio (hits / views) mapped to cost 100")
-    min_views: float = param(0.5, lo=0.0, hi=1e6, open_lo=True,
-                             doc="decayed view count below which a cell stays unknown")
+    lowpass_sigma_m: float = param(0.05, lo=0.0, hi=2.0, doc="spatial low-pass of a "
+                                                             "frame's hits")
+    log_odds_hit: float = param(0.6, lo=0.0, hi=10.0, doc="a cell fully hit in one frame")
+    log_odds_miss: float = param(-0.3, lo=-10.0, hi=0.0, doc="a cell seen and not hit")
+    log_odds_min: float = param(-2.0, lo=-50.0, hi=0.0)
+    log_odds_max: float = param(3.5, lo=0.0, hi=50.0)
+    decay_per_s: float = param(0.05, lo=0.0, hi=100.0, doc="forgetting toward unknown")
 
 
 @dataclass(frozen=True)

@@ -417,3 +417,16 @@ def _cap_without_lateral(seg: PathSegment, limits: Limits) -> float:
     if kappa > 0:
         caps.append(min(seg.max_spin, limits.max_spin_radps) / kappa)
     return min(caps)
+
+
+def braking_distance(speed: float, accel: float, decel: float, jerk: float) -> float:
+    """Distance a jerk-limited stop needs from (speed, accel): an upper bound.
+
+    The acceleration first ramps down to zero (speed still grows by accel²/2j), then a
+    trapezoidal deceleration stops the robot in v²/2d + v·d/2j (the jerk ramps' share).
+    """
+    speed = max(speed, 0.0)
+    t_ramp = max(accel, 0.0) / jerk
+    ramp = speed * t_ramp + 0.5 * max(accel, 0.0) * t_ramp ** 2
+    peak = speed + max(accel, 0.0) ** 2 / (2 * jerk)
+    return ramp + peak * peak / (2 * decel) + peak * decel / (2 * jerk)

@@ -29,7 +29,8 @@ from perception.mapper_base import GridMapperNode, build_grid, sensor_pose
 def lidar_model(params: LidarMapperParams) -> LogOddsModel:
     g = params.grid
     return LogOddsModel(params.log_odds_hit, params.log_odds_miss, params.log_odds_min,
-                        params.log_odds_max, g.occupied_above, g.free_below)
+                        params.log_odds_max, g.occupied_above, g.free_below,
+                        int(round(params.hit_margin_m / g.resolution_m)))
 
 
 def check_geometry(scan: LaserScan, expected_beams: int = 0) -> str | None:

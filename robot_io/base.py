@@ -70,10 +70,6 @@ class SimulatedMotors:
         s = self.model.state
         return s.left_distance_m, s.right_distance_m
 
-    def wheel_speed_now(self) -> tuple[float, float]:
-        s = self.model.state
-        return s.left_speed_mps, s.right_speed_mps
-
     def close(self) -> None:
         self._targets = (0.0, 0.0)
 

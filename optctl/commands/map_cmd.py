@@ -16,6 +16,10 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 HOLD_OUT_EVERY = 10
+#: offline survey maps: a return outweighs ~28 free passes, so people walking through a
+#: log fade while every surface seen a few times stays (ACES: 0.953 of held-back endpoints
+#: explained, against 0.863 with the live mapper's -0.4 that clears people at once)
+SURVEY_MISS = -0.03
 #: the largest range of a log is its "no return" code when at least this share of beams
 #: reads it (SICK logs: 81.83 or 81.91 m; ACES: 50 m)
 NO_RETURN_SHARE = 0.001
@@ -55,10 +59,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("--max-range", type=float, default=None,
                         help="ranges above this are no return (default: detect the log's "
                              "no-return code)")
+    parser.add_argument("--log-odds-miss", type=float, default=SURVEY_MISS,
+                        help="free-space update per beam (default %(default)s: a survey "
+                             "map keeps what was seen; the live mapper's default is "
+                             "lidar_mapper.log_odds_miss)")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
 
 
-def build_map(scans: list, resolution_m: float):
+def build_map(scans: list, resolution_m: float, log_odds_miss: float = SURVEY_MISS):
     """Map from every scan but every 10th; returns the mapper, held-back scans and the
     integration time in seconds."""
     import dataclasses
@@ -67,7 +75,8 @@ def build_map(scans: list, resolution_m: float):
     from optctl.params import GridParams, LidarMapperParams, MountPose, RobotProfile
     from perception.lidar_mapper import LidarMapper
 
-    params = LidarMapperParams(grid=GridParams(resolution_m=resolution_m))
+    params = LidarMapperParams(grid=GridParams(resolution_m=resolution_m),
+                               log_odds_miss=log_odds_miss)
     robot = dataclasses.replace(RobotProfile(), lidar_mount=MountPose())
     x0, y0, _ = scans[0][1]
     mapper = LidarMapper(params, robot, center=(x0, y0))
@@ -136,7 +145,9 @@ def main(args) -> int:
     start = time.perf_counter()
     scans = list(reader(args.log, args, problems))
     parse_s = time.perf_counter() - start
-    mapper, held, used, integrate_s = build_map(scans, args.resolution)
+    if not args.log_odds_miss <= 0:
+        raise UserError(f"--log-odds-miss must be <= 0, got {args.log_odds_miss}")
+    mapper, held, used, integrate_s = build_map(scans, args.resolution, args.log_odds_miss)
     ratio, endpoints = endpoint_hit_ratio(mapper, held)
     start = time.perf_counter()
     mapper.cspace.full_refresh()
@@ -157,6 +168,7 @@ def main(args) -> int:
         "inflate_ms": inflate_ms,
         "range_max_m": scans[0][0].range_max,
         "resolution_m": args.resolution,
+        "log_odds_miss": args.log_odds_miss,
         "grid_cells": list(mapper.grid.shape),
         "bad_beams": mapper.bad_beams,
         "problems": problems,

@@ -90,6 +90,9 @@ class CameraRenderer:
         self.model = CameraModel(intrinsics, mount)
         self.world = world
         self.rays = self.model.pixel_rays().reshape(-1, 3)
+        v, u = np.mgrid[0:intrinsics.height, 0:intrinsics.width]
+        self._norm = self.model.normalized(u, v).astype(np.float32)
+        self._norm_limit = np.abs(self._norm).max(axis=0)
         self.texture = GroundTexture(world, seed)
         self.max_distance_m = 200.0
 
@@ -102,22 +105,39 @@ class CameraRenderer:
         return origin, dirs
 
     def _pixel_box(self, points_world: np.ndarray, origin, psi: float):
-        """Index arrays of the pixels inside the projection's box (None if off-image)."""
+        """Indices of the pixels inside the box the points' convex hull projects to.
+
+        Points behind the camera are replaced by where the hull's edges cross a near plane,
+        so a solid beside the camera gets the box it really covers, not the whole frame.
+        """
         c, s = math.cos(psi), math.sin(psi)
         rel = points_world - origin
         base = np.column_stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1],
                                 rel[:, 2]]) + self.model.position
-        uv, front = self.model.project(base)
+        cam = (base - self.model.position) @ self.model.rotation
+        near = 0.01
+        front = cam[:, 2] >= near
         if not front.any():
             return None
+        if not front.all():
+            i, j = np.nonzero(front[:, None] & ~front[None, :])
+            a = ((near - cam[i, 2]) / (cam[j, 2] - cam[i, 2]))[:, None]
+            cam = np.vstack([cam[front], cam[i] + a * (cam[j] - cam[i])])
+            base = cam @ self.model.rotation.T + self.model.position
         intr = self.model.intrinsics
-        if not front.all():  # partly behind the camera: its box may reach any edge
-            u0, v0, u1, v1 = 0, 0, intr.width, intr.height
-        else:
-            u0 = max(0, int(math.floor(uv[:, 0].min())) - 2)
-            v0 = max(0, int(math.floor(uv[:, 1].min())) - 2)
-            u1 = min(intr.width, int(math.ceil(uv[:, 0].max())) + 3)
-            v1 = min(intr.height, int(math.ceil(uv[:, 1].max())) + 3)
+        norm = cam[:, :2] / cam[:, 2:3]
+        if np.any(np.abs(norm) > 1.2 * self._norm_limit):
+            # beyond the calibrated field the distortion polynomial may fold back: select
+            # the pixels whose undistorted coordinates fall inside the normalized box
+            lo, hi = norm.min(axis=0), norm.max(axis=0)
+            n = self._norm
+            return np.nonzero((n[:, 0] >= lo[0]) & (n[:, 0] <= hi[0]) & (n[:, 1] >= lo[1])
+                              & (n[:, 1] <= hi[1]))[0]
+        uv, _ = self.model.project(base)
+        u0 = max(0, int(math.floor(uv[:, 0].min())) - 2)
+        v0 = max(0, int(math.floor(uv[:, 1].min())) - 2)
+        u1 = min(intr.width, int(math.ceil(uv[:, 0].max())) + 3)
+        v1 = min(intr.height, int(math.ceil(uv[:, 1].max())) + 3)
         if u0 >= u1 or v0 >= v1:
             return None
         vv, uu = np.mgrid[v0:v1, u0:u1]

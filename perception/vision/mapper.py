@@ -1,0 +1,190 @@
+"""The vision mapper: ``camera/image`` + ``pose_actual`` -> ``cspace/vision`` (and ``/updates``).
+
+``VisionMapper`` is the algorithm without the bus. Per frame:
+
+1. detect orange objects, white lines and (optionally) a colour range;
+2. project onto the ground: line pixels and each object's footprint (its lowest pixels,
+   where it stands) through the per-pixel ground table of :class:`CameraModel` -- pixels
+   on or above the horizon, or whose ground lies beyond ``max_range_m``, have none;
+3. mark what the camera saw: a fixed lattice of ground points in ``base_link`` (spacing
+   below a cell) that project into the image, minus those hidden behind a detected object;
+4. average: the frame's hits are low-passed with a Gaussian of ``lowpass_sigma_m``
+   (scaled so a one-cell line keeps full weight and a lone speckle about 40 %), and each
+   seen cell moves by ``miss + (hit - miss) * weight`` in log-odds -- a running average of
+   the hit rate that lone grass speckles cannot push over the occupied threshold, while a
+   line or barrel seen every frame gets there in one or two frames;
+5. forgetting decays every cell toward unknown (``decay_per_s``), as the other mappers do.
+
+The grid, its growth, the C-space inflation and the publication (full map latched, changed
+tiles in between) are the ones the LIDAR and sonar mappers use, so ``cspace/vision`` has
+the same conventions as every other C-space map.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from optctl.messages import Image
+from optctl.params import CameraParams, RobotProfile, VisionMapperParams
+from perception.grid import LogOddsModel
+from perception.mapper_base import GridMapperNode, build_grid
+from perception.vision.camera_model import CameraModel, Intrinsics, intrinsics_for
+from perception.vision.detectors import Detections, DetectorSettings, detect_all, line_pixels
+
+
+def detector_settings(params: VisionMapperParams) -> DetectorSettings:
+    return DetectorSettings(
+        orange_hue_max=params.orange_hue_max, orange_hue_wrap_min=params.orange_hue_wrap_min,
+        orange_sat_min=params.orange_sat_min, orange_val_min=params.orange_val_min,
+        min_object_area_frac=params.min_object_area_frac,
+        line_work_width_px=params.line_work_width_px,
+        line_contrast_min=params.line_contrast_min,
+        line_min_length_frac=params.line_min_length_frac)
+
+
+def vision_model(params: VisionMapperParams) -> LogOddsModel:
+    g = params.grid
+    return LogOddsModel(params.log_odds_hit, params.log_odds_miss, params.log_odds_min,
+                        params.log_odds_max, g.occupied_above, g.free_below)
+
+
+def _to_world(points: np.ndarray, pose) -> np.ndarray:
+    x, y, psi = pose
+    c, s = math.cos(psi), math.sin(psi)
+    return np.column_stack([x + c * points[:, 0] - s * points[:, 1],
+                            y + s * points[:, 0] + c * points[:, 1]])
+
+
+class VisionMapper:
+    """Detections from one camera accumulated into a log-odds grid and its C-space."""
+
+    def __init__(self, params: VisionMapperParams, robot: RobotProfile,
+                 intrinsics: Intrinsics, center: tuple[float, float] = (0.0, 0.0)):
+        self.params = params
+        self.camera = CameraModel(intrinsics, robot.camera_mount)
+        self.settings = detector_settings(params)
+        self.colour = (params.color_hsv_lo, params.color_hsv_hi) if params.detect_color \
+            else None
+        self.table = self.camera.ground_table(params.max_range_m)
+        self.view_points, self.view_pixels = self._view_lattice()
+        self.grid, self.cspace = build_grid(params.grid, vision_model(params), robot, center)
+        self.frames = 0
+        self.last_detections: Detections | None = None
+        self.last_points = np.zeros((0, 2))
+
+    def _view_lattice(self) -> tuple[np.ndarray, np.ndarray]:
+        """Ground points (base_link) the camera sees, spaced under a cell, and their pixels."""
+        finite = np.isfinite(self.table[..., 0])
+        intr = self.camera.intrinsics
+        if not finite.any():
+            return np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
+        pts = self.table[finite]
+        spacing = self.params.grid.resolution_m / math.sqrt(2.0)
+        xs = np.arange(pts[:, 0].min(), pts[:, 0].max() + spacing, spacing)
+        ys = np.arange(pts[:, 1].min(), pts[:, 1].max() + spacing, spacing)
+        gx, gy = np.meshgrid(xs, ys)
+        lattice = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+        foot = self.camera.position[:2]
+        near = np.hypot(lattice[:, 0] - foot[0], lattice[:, 1] - foot[1]) \
+            <= self.params.max_range_m
+        lattice = lattice[near]
+        uv, front = self.camera.project(lattice)
+        u = np.round(uv[:, 0]).astype(np.int64)
+        v = np.round(uv[:, 1]).astype(np.int64)
+        inside = front & (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+        pixel = v[inside] * intr.width + u[inside]
+        # keep points whose pixel really looks at the ground (not past the horizon)
+        seen = finite.ravel()[pixel]
+        return lattice[inside][seen, :2], pixel[seen]
+
+    # -- one frame ------------------------------------------------------------------------
+    def detect(self, frame: np.ndarray) -> Detections:
+        p = self.params
+        return detect_all(frame, self.settings, orange=p.detect_orange, lines=p.detect_lines,
+                          colour=self.colour)
+
+    def ground_hits(self, det: Detections) -> np.ndarray:
+        """base_link ground points (N, 2) of line pixels and object footprints."""
+        intr = self.camera.intrinsics
+        pix = [o.footprint for o in det.objects + det.colour_objects]
+        if det.line_mask.any():
+            pix.append(np.round(line_pixels(det.line_mask, det.line_scale)).astype(np.int64))
+        if not pix:
+            return np.zeros((0, 2))
+        uv = np.vstack(pix).astype(np.int64)
+        u = np.clip(uv[:, 0], 0, intr.width - 1)
+        v = np.clip(uv[:, 1], 0, intr.height - 1)
+        pts = self.table[v, u].astype(np.float64)
+        return pts[np.isfinite(pts[:, 0])]
+
+    def integrate(self, image: Image, pose) -> str | None:
+        """Add one frame taken with the robot at ``pose`` (x, y, psi); a rejection or None."""
+        intr = self.camera.intrinsics
+        frame = image.data
+        if image.encoding != "bgr8" or frame.ndim != 3 or frame.shape[2] != 3:
+            return "encoding"
+        if frame.shape[:2] != (intr.height, intr.width):
+            return "image_size"
+        if not all(math.isfinite(v) for v in pose):
+            return "bad_pose"
+        det = self.detect(frame)
+        hits = _to_world(self.ground_hits(det), pose)
+        # ground hidden behind a detected object, or under the black border of an
+        # undistorted frame, was not seen
+        visible = (det.labels.ravel()[self.view_pixels] == 0) & (
+            frame.reshape(-1, 3)[self.view_pixels].max(axis=1) > 10)
+        seen = _to_world(self.view_points[visible], pose)
+        self.last_detections, self.last_points = det, hits
+        self.frames += 1
+        if not len(seen) and not len(hits):
+            return None
+        self._accumulate(seen, hits)
+        return None
+
+    def _accumulate(self, seen: np.ndarray, hits: np.ndarray) -> None:
+        p, g = self.params, self.grid
+        both = np.vstack([seen, hits])
+        lo, hi = both.min(axis=0), both.max(axis=0)
+        g.ensure_contains(lo[0], lo[1], hi[0], hi[1], p.grid.growth_margin_m)
+        sigma = p.lowpass_sigma_m / g.resolution_m
+        pad = int(math.ceil(3 * sigma)) + 1
+        c0, r0 = (np.floor(np.array(g.to_cells(lo[0], lo[1]))).astype(int) - pad)
+        c1, r1 = (np.floor(np.array(g.to_cells(hi[0], hi[1]))).astype(int) + pad + 1)
+        win = np.zeros((r1 - r0, c1 - c0), dtype=np.float32)
+        sc, sr = g.to_cells(seen[:, 0], seen[:, 1])
+        seen_mask = np.zeros(win.shape, dtype=bool)
+        seen_mask[np.floor(sr).astype(int) - r0, np.floor(sc).astype(int) - c0] = True
+        if len(hits):
+            hc, hr = g.to_cells(hits[:, 0], hits[:, 1])
+            hr, hc = np.floor(hr).astype(int) - r0, np.floor(hc).astype(int) - c0
+            win[hr, hc] = 1.0
+            seen_mask[hr, hc] = True
+            if sigma > 0:
+                win = cv2.GaussianBlur(win, (0, 0), sigma) * np.float32(
+                    max(1.0, math.sqrt(2 * math.pi) * sigma))
+                np.minimum(win, 1.0, out=win)
+        rows, cols = np.nonzero(seen_mask)
+        weight = win[rows, cols]
+        delta = p.log_odds_miss + (p.log_odds_hit - p.log_odds_miss) * weight
+        g.apply(rows + r0, cols + c0, delta.astype(np.float32))
+
+
+class VisionMapperNode(GridMapperNode):
+    """Seed node "vision mapper N": one per camera (or per feature, with detect_* flags)."""
+
+    def __init__(self, params: VisionMapperParams, robot: RobotProfile,
+                 intrinsics: Intrinsics | None = None, *, image_topic: str = "camera/image",
+                 pose_topic: str = "pose_actual", map_topic: str = "cspace/vision",
+                 name: str = "vision_mapper"):
+        super().__init__(name, params.grid, params.decay_per_s, image_topic, 2, pose_topic,
+                         map_topic)
+        self.mapper = VisionMapper(params, robot,
+                                   intrinsics or intrinsics_for(CameraParams()))
+        self.grid = self.mapper.grid
+        self.cspace = self.mapper.cspace
+
+    def integrate(self, image: Image, pose) -> str | None:
+        return self.mapper.integrate(image, pose)

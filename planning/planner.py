@@ -1,0 +1,440 @@
+"""The path planner: fused C-space maps + goal + start pose -> a line/arc/spin path list.
+
+:class:`GridPlanner` is the algorithm without the bus (search, string pulling, segment
+fitting, footprint checks, partial solutions); :class:`PathPlanner` is the node that feeds
+it, replans when the remaining path gets blocked or the goal changes, and reports a status.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from optctl.messages import (CrawlerState, CSpaceGrid, Goal, PathList, PathSegment,
+                             PoseEstimate, PoseGoal, SegType, Status)
+from optctl.node import Node
+from optctl.params import PlannerParams, RobotProfile
+from perception.fusion import footprint_cost, footprint_samples, fuse
+from planning import segments as sg
+from planning.bug import follow_boundary
+from planning.fitting import arc_limits, fit_segments
+from planning.grid_search import GridSearch, line_cost
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """What one planning call produced; ``segments`` is empty unless a path was found."""
+
+    state: str  # ok, goal_moved, partial, goal_blocked, goal_off_map, start_blocked, ...
+    segments: tuple[PathSegment, ...] = ()
+    detail: str = ""
+    goal: Goal | None = None
+    estimated_time_s: float = math.inf
+
+    @property
+    def has_path(self) -> bool:
+        return bool(self.segments)
+
+
+def estimated_time_s(segments: Sequence[PathSegment]) -> float:
+    """Drive time at each segment's limits plus a stop-and-go allowance for every spin."""
+    total = 0.0
+    for seg in segments:
+        if seg.seg_type == SegType.SPIN_IN_PLACE:
+            total += seg.length / seg.max_spin + (seg.max_speed / seg.max_decel if seg.length
+                                                  else 0.0)
+        else:
+            total += seg.length / seg.max_speed
+    return total
+
+
+def spine_samples(profile: RobotProfile, spacing_m: float) -> np.ndarray:
+    """Footprint points at least the inscribed radius (less half a cell) inside the polygon.
+
+    A C-space map is already inflated by the inscribed radius, so the footprint touches an
+    obstacle where this eroded footprint touches a lethal cell; checking the whole polygon
+    would count the inflation twice.
+    """
+    points = footprint_samples(profile.footprint, spacing_m)
+    polygon = np.asarray(profile.footprint, dtype=float)
+    a, b = polygon, np.roll(polygon, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("nij,ij->ni", points[:, None, :] - a, ab) / np.sum(ab * ab, axis=1),
+                0.0, 1.0)
+    nearest = a + t[..., None] * ab
+    depth = np.min(np.linalg.norm(points[:, None, :] - nearest, axis=2), axis=1)
+    keep = points[depth >= profile.inscribed_radius_m - spacing_m]
+    return keep if len(keep) else np.zeros((1, 2))
+
+
+class GridPlanner:
+    """Plans on one fused C-space grid; keeps its search workspace between calls."""
+
+    def __init__(self, params: PlannerParams, profile: RobotProfile):
+        self.params = params
+        self.profile = profile
+        self.limits = sg.SegmentLimits.from_profile(profile)
+        self._search: GridSearch | None = None
+        self._spine: dict[float, np.ndarray] = {}
+
+    # -- maps ---------------------------------------------------------------------------
+    def costs(self, grid: CSpaceGrid) -> np.ndarray:
+        """int16 costs with unknown resolved (free, or lethal when unknown is not free)."""
+        cells = grid.cells.astype(np.int16)
+        unknown = 0 if self.params.unknown_is_free else self.params.lethal_cost
+        return np.where(cells < 0, np.int16(unknown), cells)
+
+    def weights(self, cost: np.ndarray) -> np.ndarray:
+        w = (1.0 + self.params.cost_weight * cost.astype(np.float32) / 100.0).astype(np.float32)
+        w[cost >= self.params.lethal_cost] = np.inf
+        return w
+
+    def spine(self, grid: CSpaceGrid) -> np.ndarray:
+        key = grid.resolution_m
+        if key not in self._spine:
+            self._spine[key] = spine_samples(self.profile, grid.resolution_m / 2)
+        return self._spine[key]
+
+    def blocked_at(self, grid: CSpaceGrid, segments: Sequence[PathSegment]) -> np.ndarray:
+        """Mask of the samples (<= half a cell apart) of a path where the footprint collides,
+        and the samples; off-map counts as unknown."""
+        radius = max(self.profile.circumscribed_radius_m, 1e-3)
+        poses, _ = sg.sample_path(segments, grid.resolution_m / 2, radius_m=radius)
+        cost = footprint_cost(grid, poses, self.spine(grid), outside=-1)
+        unknown = 0 if self.params.unknown_is_free else self.params.lethal_cost
+        cost = np.where(cost < 0, unknown, cost)
+        return cost >= self.params.lethal_cost, poses
+
+    def first_blocked_m(self, grid: CSpaceGrid, segments: Sequence[PathSegment]) -> float:
+        """Metres along the path (spins counted by their pivot) to the first collision."""
+        if not segments:
+            return math.inf
+        bad, poses = self.blocked_at(grid, segments)
+        if not bad.any():
+            return math.inf
+        i = int(np.argmax(bad))
+        return float(np.sum(np.hypot(*np.diff(poses[:i + 1, :2], axis=0).T)))
+
+    # -- planning -----------------------------------------------------------------------
+    def plan(self, grid: CSpaceGrid | None, start: tuple[float, float, float],
+             goals: Sequence[Goal], prefix: Sequence[PathSegment] = ()) -> PlanResult:
+        """Path from ``start`` (or the end of ``prefix``, kept as it is) to the quickest goal.
+
+        Never raises on bad input: every failure is a state of the result.
+        """
+        if grid is None or grid.cells.size == 0:
+            return PlanResult("no_map", detail="no C-space map received yet")
+        if not all(math.isfinite(v) for v in start):
+            return PlanResult("invalid_start", detail=f"start pose is not finite: {start}")
+        prefix = tuple(prefix)
+        if prefix:
+            start = sg.end_pose(prefix[-1])
+        valid = [g for g in goals if math.isfinite(g.x) and math.isfinite(g.y) and (
+            g.psi is None or math.isfinite(g.psi))]
+        if not valid:
+            return PlanResult("invalid_goal", detail="goal coordinates are not finite")
+        cost = self.costs(grid)
+        w = self.weights(cost)
+        res = grid.resolution_m
+        sx, sy = (start[0] - grid.origin_x) / res, (start[1] - grid.origin_y) / res
+        rows, cols = cost.shape
+        if not (0 <= sx < cols and 0 <= sy < rows):
+            return PlanResult("start_off_map", detail=f"start ({start[0]:.2f}, {start[1]:.2f})"
+                              " is outside the map")
+        if not w[int(sy), int(sx)] < np.inf:
+            return PlanResult("start_blocked", detail=f"start ({start[0]:.2f}, {start[1]:.2f})"
+                              " is inside an obstacle")
+        if self._search is None or self._search.shape != cost.shape:
+            self._search = GridSearch(cost.shape)
+        failures: list[PlanResult] = []
+        best: PlanResult | None = None
+        for goal in valid:
+            result = self._plan_one(grid, w, start, (sx, sy), goal, prefix)
+            if result.has_path and result.state != "partial":
+                if best is None or result.estimated_time_s < best.estimated_time_s:
+                    best = result
+            else:
+                failures.append(result)
+        if best is not None:
+            return best
+        partial = [f for f in failures if f.has_path]
+        if partial:
+            return partial[0]
+        return failures[0]
+
+    def _goal_cell(self, grid, w, goal: Goal):
+        """(gx, gy) in cell units, the goal moved within the tolerance if needed, or a
+        failing result."""
+        res = grid.resolution_m
+        gx, gy = (goal.x - grid.origin_x) / res, (goal.y - grid.origin_y) / res
+        rows, cols = w.shape
+        if not (0 <= gx < cols and 0 <= gy < rows):
+            return None, PlanResult("goal_off_map", detail=f"goal ({goal.x:.2f}, {goal.y:.2f}) "
+                                    "is outside the map", goal=goal)
+        if w[int(gy), int(gx)] < np.inf:
+            return (gx, gy), None
+        tol = self.params.goal_tolerance_m / res
+        if tol > 0:
+            r0, r1 = max(0, int(gy - tol)), min(rows, int(gy + tol) + 1)
+            c0, c1 = max(0, int(gx - tol)), min(cols, int(gx + tol) + 1)
+            rr, cc = np.mgrid[r0:r1, c0:c1]
+            d = np.hypot(cc + 0.5 - gx, rr + 0.5 - gy)
+            ok = (w[r0:r1, c0:c1] < np.inf) & (d <= tol)
+            if ok.any():
+                i = np.argmin(np.where(ok, d, np.inf))
+                return (float(cc.flat[i] + 0.5), float(rr.flat[i] + 0.5)), None
+        return None, PlanResult("goal_blocked", detail=f"goal ({goal.x:.2f}, {goal.y:.2f}) is "
+                                "inside an obstacle", goal=goal)
+
+    def _plan_one(self, grid, w, start, start_xy, goal: Goal, prefix) -> PlanResult:
+        target, failure = self._goal_cell(grid, w, goal)
+        if failure is not None and failure.state == "goal_off_map":
+            return failure
+        res = grid.resolution_m
+        search_goal = target if target is not None else (
+            (goal.x - grid.origin_x) / res, (goal.y - grid.origin_y) / res)
+        result = self._search.search(w, start_xy, search_goal, uniform=False,
+                                     heuristic_weight=self.params.heuristic_weight)
+        points = result.waypoints * res + (grid.origin_x, grid.origin_y)
+        moved = 0.0
+        if target is not None:
+            moved = math.hypot(target[0] * res + grid.origin_x - goal.x,
+                               target[1] * res + grid.origin_y - goal.y)
+        if result.reached:
+            segs = self._fit(grid, w, points, start[2], goal.psi)
+            segs = sg.concatenate(prefix, segs)
+            state, detail = "ok", f"{len(segs)} segments, {sg.path_length_m(segs):.2f} m"
+            if moved > 1e-9:
+                state = "goal_moved"
+                detail = f"goal moved {moved:.3f} m to the nearest free pose; " + detail
+            return PlanResult(state, segs, detail, goal, estimated_time_s(segs))
+        # no path: go to the reachable pose nearest the goal, then follow the boundary
+        free = w < np.inf
+        end_cell = (int(result.waypoints[-1][0]), int(result.waypoints[-1][1]))
+        steps = int(self.params.bug_follow_m / res)
+        walk = follow_boundary(free, end_cell, search_goal, start_xy, steps)
+        walk_pts = _simplify(w, walk + 0.5) * res + (grid.origin_x, grid.origin_y)
+        all_pts = np.vstack([points, walk_pts[1:]])
+        segs = sg.concatenate(prefix, self._fit(grid, w, all_pts, start[2], None))
+        near = math.hypot(points[-1][0] - goal.x, points[-1][1] - goal.y)
+        why = failure.detail if failure is not None else "no path to the goal in the map"
+        return PlanResult("partial", segs, f"{why}; partial path to {near:.2f} m from the goal"
+                          f" then {len(walk) - 1} cells of boundary following", goal,
+                          estimated_time_s(segs))
+
+    def _fit(self, grid, w, points, start_psi, goal_psi) -> tuple[PathSegment, ...]:
+        p = self.profile
+        res = grid.resolution_m
+
+        def arc_ok(seg):
+            bad, _ = self.blocked_at(grid, [seg])
+            return not bad.any()
+
+        def arc_lim(radius):
+            return arc_limits(self.limits, radius, p.max_lateral_accel_mps2,
+                              p.max_wheel_speed_mps, p.track_width_m)
+
+        segs = fit_segments(points, start_psi, goal_psi, self.limits,
+                            self.params.min_turn_radius_m, arc_ok, arc_lim)
+        if self.params.cost_weight <= 0 or self.params.slow_speed_factor >= 1.0:
+            return segs
+        out = []
+        for seg in segs:  # slow down on segments that pass near obstacles
+            if seg.seg_type == SegType.LINE and seg.length > 0:
+                x0, y0, _ = sg.start_pose(seg)
+                x1, y1, _ = sg.end_pose(seg)
+                hi = line_cost(w, (x0 - grid.origin_x) / res, (y0 - grid.origin_y) / res,
+                               (x1 - grid.origin_x) / res, (y1 - grid.origin_y) / res)
+                near = (hi - 1.0) * 100.0 / self.params.cost_weight >= self.params.slow_cost
+                if near:
+                    f = self.params.slow_speed_factor
+                    seg = PathSegment(seg.seg_type, seg.ref_x, seg.ref_y, seg.init_tan_angle,
+                                      seg.length, seg.curvature, seg.max_speed * f,
+                                      seg.max_spin, seg.max_accel, seg.max_decel)
+            out.append(seg)
+        return tuple(out)
+
+
+def _simplify(w: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Greedy line-of-sight reduction of a cell-centre walk (cell units)."""
+    if len(points) <= 2:
+        return points
+    out = [points[0]]
+    anchor = 0
+    for i in range(1, len(points) - 1):
+        if not line_cost(w, *points[anchor], *points[i + 1]) < np.inf:
+            out.append(points[i])
+            anchor = i
+    out.append(points[-1])
+    return np.array(out)
+
+
+class PathPlanner(Node):
+    """``cspace/*`` + ``pose_goal`` + ``crawler_des_state`` -> ``path_list``, ``planner/status``.
+
+    Replans when the goal changes, and after a map update when the remaining path (sampled
+    at half a cell, footprint-aware) is blocked; the part being executed is kept up to the
+    braking distance v²/(2·decel) so the desired pose never jumps. Until a crawler reports
+    on the current path, the start is ``pose_actual``.
+    """
+
+    def __init__(self, params: PlannerParams, profile: RobotProfile,
+                 map_topics: Sequence[str] = ("cspace/lidar", "cspace/sonar", "cspace/vision"),
+                 goal_topic: str = "pose_goal", crawler_topic: str = "crawler_des_state",
+                 pose_topic: str = "pose_actual", path_topic: str = "path_list",
+                 status_topic: str = "planner/status", name: str = "planner"):
+        super().__init__(name, params.rate_hz)
+        self.params = params
+        self.profile = profile
+        self.core = GridPlanner(params, profile)
+        self.map_topics = tuple(map_topics)
+        for topic in self.map_topics:
+            self.subscribe(topic, 1)
+        self.goal_in = self.subscribe(goal_topic, 4)
+        self.crawler_in = self.subscribe(crawler_topic, 1)
+        self.pose_in = self.subscribe(pose_topic, 1)
+        self.path_out = self.advertise(path_topic, latched=True)
+        self.status_out = self.advertise(status_topic, latched=True)
+        self.maps: dict[str, CSpaceGrid] = {}
+        self.goal: PoseGoal | None = None
+        self.crawler: CrawlerState | None = None
+        self.pose: PoseEstimate | None = None
+        self.path: tuple[PathSegment, ...] = ()
+        self.path_id = 0
+        self.state = "idle"
+        self.plans: Counter = Counter()  # reason -> number of plans
+        self.rejected: Counter = Counter()  # topic -> messages refused
+        self.last_result: PlanResult | None = None
+
+    # -- inputs ---------------------------------------------------------------------------
+    def _take_inputs(self) -> tuple[bool, bool]:
+        map_changed = False
+        for topic in self.map_topics:
+            for grid in self.inputs[topic].take():
+                if isinstance(grid, CSpaceGrid) and grid.cells.size and all(
+                        math.isfinite(v) for v in (grid.origin_x, grid.origin_y)):
+                    old = self.maps.get(topic)
+                    if old is not None and grid.stamp < old.stamp:
+                        self.rejected[topic] += 1
+                        continue
+                    self.maps[topic] = grid
+                    map_changed = True
+                else:
+                    self.rejected[topic] += 1
+        goal_changed = False
+        for goal in self.goal_in.take():
+            if not isinstance(goal, PoseGoal):
+                self.rejected["pose_goal"] += 1
+                continue
+            if self.goal is None or goal.goal_id != self.goal.goal_id or (
+                    goal.alternatives != self.goal.alternatives):
+                goal_changed = True
+            self.goal = goal
+        for state in self.crawler_in.take():
+            if isinstance(state, CrawlerState) and all(math.isfinite(v) for v in (
+                    state.x_des, state.y_des, state.psi_des, state.speed_des, state.lseg_des)):
+                self.crawler = state
+            else:
+                self.rejected["crawler_des_state"] += 1
+        for pose in self.pose_in.take():
+            if isinstance(pose, PoseEstimate) and pose.is_finite:
+                self.pose = pose
+            else:
+                self.rejected["pose_actual"] += 1
+        return map_changed, goal_changed
+
+    def fused_map(self) -> CSpaceGrid | None:
+        return fuse([self.maps.get(t) for t in self.map_topics], unknown_cost=-1)
+
+    def _crawler_on_path(self) -> bool:
+        return (self.crawler is not None and self.path_id > 0
+                and self.crawler.path_id == self.path_id and bool(self.path))
+
+    def _start_and_prefix(self, grid: CSpaceGrid | None):
+        """The start pose and the kept part of the current path (up to braking distance)."""
+        if self._crawler_on_path():
+            c = self.crawler
+            index = min(max(c.seg_index, 0), len(self.path) - 1)
+            rest = sg.remainder(self.path, index, c.lseg_des)
+            start = (c.x_des, c.y_des, c.psi_des)
+            braking = c.speed_des ** 2 / (2 * self.profile.max_decel_mps2)
+            if braking > 1e-3 and rest and rest[0].seg_type != SegType.SPIN_IN_PLACE:
+                keep = _prefix_by_distance(rest, braking)
+                if grid is None or not math.isfinite(self.core.first_blocked_m(grid, keep)):
+                    return start, keep
+            return start, ()
+        if self.pose is not None:
+            return (self.pose.x, self.pose.y, self.pose.psi), ()
+        return None, ()
+
+    # -- behaviour ------------------------------------------------------------------------
+    def step(self, now: float) -> None:
+        try:
+            self._step(now)
+        except Exception as problem:  # noqa: BLE001 - a planner bug must not kill the stack
+            self.rejected["internal_error"] += 1
+            self._status(now, "error", f"{type(problem).__name__}: {problem}")
+
+    def _step(self, now: float) -> None:
+        map_changed, goal_changed = self._take_inputs()
+        if self.goal is None:
+            return
+        reason = None
+        grid = None
+        if goal_changed:
+            reason = "goal"
+        elif map_changed:
+            grid = self.fused_map()
+            if not self.path or self.state == "partial":
+                reason = "map"  # retry: the new map may open a way
+            else:
+                start = self._remaining_start()
+                rest = sg.remainder(self.path, *start) if start else self.path
+                if math.isfinite(self.core.first_blocked_m(grid, rest)):
+                    reason = "blocked"
+        if reason is None:
+            return
+        grid = grid if grid is not None else self.fused_map()
+        start, prefix = self._start_and_prefix(grid)
+        if start is None:
+            self._status(now, "no_start", "no crawler state or pose estimate yet")
+            return
+        result = self.core.plan(grid, start, self.goal.alternatives, prefix)
+        self.last_result = result
+        self.plans[reason] += 1
+        if result.has_path:
+            self.path = result.segments
+            self.path_id += 1
+            self.path_out.publish(sg.to_path_list(self.path, now, self.path_id,
+                                                  self.goal.goal_id))
+        elif reason != "map":
+            self.path = ()
+        self._status(now, result.state, result.detail)
+
+    def _remaining_start(self):
+        if not self._crawler_on_path():
+            return None
+        c = self.crawler
+        return min(max(c.seg_index, 0), len(self.path) - 1), c.lseg_des
+
+    def _status(self, now: float, state: str, detail: str) -> None:
+        self.state = state
+        counters = tuple(sorted({**{f"plans_{k}": v for k, v in self.plans.items()},
+                                 **{f"rejected_{k}": v for k, v in self.rejected.items()},
+                                 "paths": self.path_id}.items()))
+        self.status_out.publish(Status(now, self.name, state, detail, counters))
+
+
+def _prefix_by_distance(segments: Sequence[PathSegment], distance_m: float):
+    """The first ``distance_m`` metres of driving (spins included whole on the way)."""
+    left = distance_m
+    for i, seg in enumerate(segments):
+        travel = sg.travel_m(seg)
+        if seg.seg_type != SegType.SPIN_IN_PLACE and travel >= left:
+            return sg.truncate(segments, i, left)
+        left -= travel
+    return tuple(segments)
