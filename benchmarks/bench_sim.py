@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
 import time
 from pathlib import Path
@@ -29,7 +30,8 @@ from robot_io.sim import raycast as rc
 from robot_io.sim.simulation import build_simulation
 from robot_io.sim.world import World, load_world
 
-DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+DATA = Path(os.environ.get("OPTCTL_DATA",
+                           Path(__file__).resolve().parent.parent.parent / "shared" / "data"))
 MOVINGAI = DATA / "movingai" / "maps" / "den312d.map"
 SENSORS = ("odometry", "lidar", "gps")
 

@@ -18,7 +18,12 @@ from optctl.errors import UserError
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("run", "run the navigation stack (simulation by default)"),
     "config": ("config_cmd", "print the default configuration or check a file"),
+    "profile": ("profile", "time-optimal speed profile of a segment list or a bag"),
+    "plan": ("plan", "plan MovingAI benchmark queries and compare with the optimum"),
     "map": ("map_cmd", "build an occupancy map from a laser log, write a PNG"),
+    "calibrate": ("calibrate", "calibrate a camera from chessboard images (OpenCV YAML)"),
+    "vision": ("vision", "find orange objects and white lines in still images"),
+    "report": ("report", "draw a recorded run (map, paths, trajectory, speeds) as PNG"),
 }
 
 

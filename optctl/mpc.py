@@ -30,8 +30,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import sparse
 
-from optctl.control_laws import (Command, ControlLimits, LinearLaw, Pose, Reference,
-                                 path_errors, saturate)
+from optctl.control_laws import (
+    Command,
+    ControlLimits,
+    LinearLaw,
+    Pose,
+    Reference,
+    path_errors,
+    saturate,
+)
 
 NX, NU = 5, 2
 log = logging.getLogger("optctl.mpc")
@@ -133,7 +140,7 @@ class MpcController:
     lag_s: float = 0.1
     weights: MpcWeights = field(default_factory=MpcWeights)
     time_budget_s: float = 0.005
-    max_iter: int = 100
+    max_iter: int = 400
     fallback: LinearLaw | None = None
     name: str = "mpc"
 
@@ -225,21 +232,21 @@ class MpcController:
                           self._u_vec, verbose=False, warm_starting=True, polishing=False,
                           eps_abs=1e-3, eps_rel=1e-3, max_iter=self.max_iter,
                           time_limit=self.time_budget_s, check_termination=5,
-                          adaptive_rho_interval=25)
+                          adaptive_rho_interval=25, rho=0.5)
 
     # -- one step ----------------------------------------------------------------------------
-    def _linearize(self, xi0: np.ndarray, u_ref: np.ndarray):
+    def _linearize(self, xi0: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray):
         """Condensed dynamics (G, f) around the last prediction (the reference when cold)."""
         if self._x_bar is None:
             self._x_lin[:, :3] = 0.0
-            self._x_lin[:, 3:] = u_ref
+            self._x_lin[:, 3:] = x_ref
             self._u_lin[:] = u_ref
         else:
             self._x_lin[1:] = self._x_bar[:-1]
             self._u_lin[:] = self._u_bar
         self._x_lin[0] = xi0
         self._xi0[:] = xi0
-        self._p_ref[:] = u_ref
+        self._p_ref[:] = x_ref
         self._evaluate()
         return self._g_out.T, self._f_out
 
@@ -257,23 +264,27 @@ class MpcController:
         self.speed_est += alpha * (last[0] - self.speed_est)
         self.spin_est += alpha * (last[1] - self.spin_est)
         xi0 = np.array([e_s, e_d, e_psi, self.speed_est, self.spin_est])
-        u_ref = np.column_stack([np.asarray(ref.speed, dtype=float)[:n],
+        x_ref = np.column_stack([np.asarray(ref.speed, dtype=float)[:n],
                                  np.asarray(ref.spin_rate, dtype=float)[:n]])
+        # the command that makes the lagged speeds follow the reference: v + tau·dv/dt
+        u_ref = x_ref.copy()
+        u_ref[:-1] += (self.lag_s / self.dt_s) * np.diff(x_ref, axis=0)
         last_arr = np.asarray(last, dtype=float)
-        g, f = self._linearize(xi0, u_ref)
+        g, f = self._linearize(xi0, x_ref, u_ref)
         gw = self._q_sqrt * g
         hessian = gw.T @ gw + self._h_fixed
         gradient = gw.T @ (self._q_sqrt[:, 0] * f) - self._r * u_ref.reshape(-1)
         gradient[:NU] -= self._s * last_arr
-        l, u = self._l, self._u_vec
+        lower, upper = self._l, self._u_vec
         m = NU * n
-        l[m:m + NU] = self._rate_lo0 + last_arr
-        u[m:m + NU] = self._rate_hi0 + last_arr
+        lower[m:m + NU] = self._rate_lo0 + last_arr
+        upper[m:m + NU] = self._rate_hi0 + last_arr
         self.last_stage = (xi0, u_ref.copy(), last_arr)
-        self.solver.update(Px=hessian[self._triu_rows, self._triu_cols], q=gradient, l=l, u=u)
+        self.solver.update(Px=hessian[self._triu_rows, self._triu_cols], q=gradient, l=lower,
+                           u=upper)
         if self._warm is not None:
             self.solver.warm_start(x=self._warm[0], y=self._warm[1])
-        result = self.solver.solve()
+        result = self.solver.solve(raise_error=False)
         self.solves += 1
         reason = self._failure(result.info.status_val, result.x,
                                time.perf_counter() - start)

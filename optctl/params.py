@@ -153,6 +153,13 @@ class GoalPublisherParams:
     rate_hz: float = param(5.0, lo=0.0, hi=100.0, open_lo=True)
     tolerance_m: float = param(0.3, lo=0.0, hi=100.0, open_lo=True)
     heading_tolerance_rad: float = param(0.1, lo=0.0, hi=math.pi, open_lo=True)
+    goals: str = param("", doc="'x,y[,psi]' goals, '|' alternatives, ';' sub-goals, "
+                               "'gps:lat,lon[,psi]' GPS goals")
+    goals_file: str = param("", doc="YAML file of goals (planning.goal_publisher)")
+    datum_latitude_deg: float | None = param(None, lo=-90.0, hi=90.0,
+                                             doc="map-frame datum for GPS goals; None: "
+                                                 "the first fix (as the pose estimator)")
+    datum_longitude_deg: float | None = param(None, lo=-180.0, hi=180.0)
 
 
 @dataclass(frozen=True)
@@ -233,8 +240,9 @@ class SonarMapperParams:
     grid: GridParams = param(default_factory=GridParams)
     beam_width_rad: float = param(0.4, lo=0.0, hi=math.pi, open_lo=True)
     range_uncertainty_m: float = param(0.05, lo=0.0, hi=5.0)
-    log_odds_hit: float = param(0.6, lo=0.0, hi=10.0, doc="spread over the arc's cells")
-    log_odds_miss: float = param(-0.2, lo=-10.0, hi=0.0)
+    log_odds_hit: float = param(0.3, lo=0.0, hi=10.0,
+                                doc="on the cone's axis; less toward its edges")
+    log_odds_miss: float = param(-0.3, lo=-10.0, hi=0.0)
     log_odds_min: float = param(-2.0, lo=-50.0, hi=0.0)
     log_odds_max: float = param(3.5, lo=0.0, hi=50.0)
     decay_per_s: float = param(0.05, lo=0.0, hi=100.0, doc="forgetting toward unknown")
@@ -276,15 +284,50 @@ class CrawlerParams:
 @dataclass(frozen=True)
 class SpeedProfilerParams:
     rate_hz: float = param(50.0, lo=1.0, hi=1000.0)
-    obstacle_margin_m: float = param(0.3, lo=0.0, hi=100.0)
+    obstacle_margin_m: float = param(0.3, lo=0.0, hi=100.0,
+                                     doc="stop this far (along the path) before the first "
+                                         "pose whose footprint is blocked")
+    lookahead_extra_m: float = param(0.5, lo=0.0, hi=100.0,
+                                     doc="look ahead braking distance + margin + this")
+    blocked_cost: int = param(100, lo=1, hi=100, doc="C-space cost under the footprint "
+                                                     "that blocks the path")
+    unknown_cost: int = param(0, lo=0, hi=100, doc="cost of unknown cells (0: free)")
+    status_every: int = param(10, lo=1, hi=100000, doc="publish status every N steps")
+    authority_fraction: float = param(0.9, lo=0.1, hi=1.0,
+                                      doc="share of the robot's acceleration limits the "
+                                          "profile uses; the rest is the steering "
+                                          "controller's room to correct errors")
 
 
 @dataclass(frozen=True)
 class SteeringParams:
     rate_hz: float = param(50.0, lo=1.0, hi=1000.0)
     controller: str = param("mpc", choices=("mpc", "linear", "pure_pursuit"))
-    horizon_steps: int = param(20, lo=1, hi=500)
+    horizon_steps: int = param(20, lo=2, hi=500)
     horizon_dt_s: float = param(0.05, lo=0.001, hi=1.0)
+    actuator_lag_s: float = param(0.1, lo=0.01, hi=5.0, doc="first-order lag the MPC models")
+    time_budget_ms: float = param(5.0, lo=0.0, hi=1000.0, open_lo=True,
+                                  doc="an MPC step over this falls back to the linear law")
+    max_iterations: int = param(400, lo=1, hi=100000)
+    weight_following: float = param(20.0, lo=0.0, hi=1e6)
+    weight_lateral: float = param(400.0, lo=0.0, hi=1e6)
+    weight_heading: float = param(20.0, lo=0.0, hi=1e6)
+    weight_terminal_factor: float = param(5.0, lo=0.0, hi=1e6)
+    weight_speed: float = param(0.5, lo=0.0, hi=1e6, open_lo=True)
+    weight_spin: float = param(0.2, lo=0.0, hi=1e6, open_lo=True)
+    weight_speed_rate: float = param(2.0, lo=0.0, hi=1e6)
+    weight_spin_rate: float = param(0.5, lo=0.0, hi=1e6)
+    reverse_speed_mps: float = param(0.3, lo=0.0, hi=20.0,
+                                     doc="fastest reverse allowed to correct overshoot")
+    linear_length_m: float = param(0.8, lo=0.05, hi=100.0,
+                                   doc="Newman's law: k_d = 1/L^2, k_psi = 2/L")
+    following_gain: float = param(1.0, lo=0.0, hi=100.0, doc="1/s, speed per metre ahead")
+    spin_gain: float = param(3.0, lo=0.0, hi=100.0, doc="1/s on spins")
+    max_heading_correction_rad: float = param(0.8, lo=0.0, hi=1.6, open_lo=True)
+    lookahead_m: float = param(0.8, lo=0.05, hi=100.0, doc="pure pursuit's carrot distance")
+    pose_timeout_s: float = param(0.2, lo=0.0, hi=10.0, open_lo=True,
+                                  doc="no valid pose for this long: command a stop")
+    status_every: int = param(10, lo=1, hi=100000, doc="publish status every N steps")
 
 
 @dataclass(frozen=True)
@@ -298,18 +341,24 @@ class DriversParams:
     lidar: str = param("sim", choices=("sim", "replay", "hardware", "none"))
     gps: str = param("sim", choices=("sim", "replay", "hardware", "none"))
     odometry: str = param("sim", choices=("sim", "replay", "hardware", "none"))
-    camera: str = param("sim", choices=("sim", "none"))
+    sonar: str = param("sim", choices=("sim", "none"))
+    camera: str = param("none", choices=("replay", "none"))
     replay_log: str = param("", doc="laser/odometry log for replay (URG-04LX .dat, CARMEN)")
     replay_format: str = param("auto", choices=("auto", "urg04lx", "carmen"),
                                doc="auto: from the file extension")
     gps_log: str = param("", doc="NMEA-0183 text log for the gps replay backend")
+    camera_log: str = param("", doc="a folder of images (played in name order) or a video")
+    camera_fps: float = param(10.0, lo=0.0, hi=1000.0, open_lo=True,
+                              doc="frame rate of an image folder (a video has its own)")
     replay_rate_hz: float = param(100.0, lo=0.0, hi=10000.0, open_lo=True,
                                   doc="replay nodes step at this rate and publish every "
                                       "record whose stamp is due")
     lidar_model: str = param("LDROBOT-LD06", choices=("LDROBOT-LD06", "LDROBOT-LD19",
-                                                      "LDROBOT-LD14P", "LDROBOT-STL19P"))
+                                                      "LDROBOT-LD14P", "LDROBOT-STL19P",
+                                                      "RPLIDAR-A1", "RPLIDAR-C1"))
     lidar_port: str = param("/dev/ttyUSB0")
-    lidar_baud: int = param(230400, lo=1200, hi=4000000)
+    lidar_baud: int = param(0, lo=0, hi=4000000, doc="0: the model's own (LD 230400, "
+                                                      "RPLIDAR A1 115200, C1 460800)")
     lidar_range_min_m: float = param(0.02, lo=0.0, hi=10.0)
     lidar_range_max_m: float = param(12.0, lo=0.1, hi=1000.0)
     lidar_beams: int = param(360, lo=16, hi=10000, doc="bins per revolution in the scan")
@@ -357,9 +406,9 @@ class VisionMapperParams:
                                                doc="OpenCV HSV, hue 0..179")
     color_hsv_hi: tuple[int, int, int] = param((130, 255, 255), lo=0, hi=255)
     orange_hue_max: int = param(22, lo=0, hi=179)
-    orange_hue_wrap_min: int = param(170, lo=0, hi=179)
-    orange_sat_min: int = param(120, lo=0, hi=255)
-    orange_val_min: int = param(90, lo=0, hi=255)
+    orange_hue_wrap_min: int = param(165, lo=0, hi=179)
+    orange_sat_min: int = param(110, lo=0, hi=255)
+    orange_val_min: int = param(50, lo=0, hi=255)
     min_object_area_frac: float = param(2e-4, lo=0.0, hi=0.5)
     line_work_width_px: int = param(320, lo=32, hi=4096,
                                     doc="lines are found on a copy this wide")

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -51,6 +51,12 @@ class Limits:
                    robot.max_accel_mps2, robot.max_decel_mps2, robot.max_spin_accel_radps2,
                    robot.max_lateral_accel_mps2, robot.max_wheel_speed_mps,
                    robot.max_jerk_mps3)
+
+    def scaled(self, fraction: float) -> Limits:
+        """Accelerations (linear and spin) times ``fraction``; speeds and jerk kept."""
+        return replace(self, max_accel_mps2=self.max_accel_mps2 * fraction,
+                       max_decel_mps2=self.max_decel_mps2 * fraction,
+                       max_spin_accel_radps2=self.max_spin_accel_radps2 * fraction)
 
     @property
     def spin_jerk_radps3(self) -> float:
@@ -182,7 +188,8 @@ def _piece_time(length, v0, v1, cap, a, d) -> float:
 
 
 def _motion(segments: Sequence[PathSegment], first: int, last: int, limits: Limits,
-            start_speed: float | None, curvature_limits: bool) -> Motion:
+            start_speed: float | None, curvature_limits: bool, rest_at_end: bool = True
+            ) -> Motion:
     segs = segments[first:last + 1]
     is_spin = segs[0].seg_type == SegType.SPIN_IN_PLACE
     n = len(segs)
@@ -204,7 +211,7 @@ def _motion(segments: Sequence[PathSegment], first: int, last: int, limits: Limi
     knot = np.empty(n + 1)
     knot[0] = cap[0] if start_speed is None else min(start_speed, cap[0])
     knot[1:n] = np.minimum(cap[:-1], cap[1:])
-    knot[n] = 0.0
+    knot[n] = 0.0 if rest_at_end else cap[n - 1]
     length = np.diff(knots)
     v = knot.tolist()
     if start_speed is not None:  # forward: what acceleration allows
@@ -251,17 +258,20 @@ def motion_bounds(segments: Sequence[PathSegment]) -> list[tuple[int, int]]:
 
 
 def plan(segments: Sequence[PathSegment], limits: Limits, start_speed: float | None = 0.0,
-         curvature_limits: bool = True) -> Plan:
+         curvature_limits: bool = True, rest_at_end: bool = True) -> Plan:
     """The time-optimal profile; rest at spins and the end.
 
     ``start_speed`` is the speed at the start of the first motion; None drops the forward
     pass (a backward-only limit curve, what the online profiler follows).
     ``curvature_limits`` False leaves out spin, lateral and wheel limits (the simple ramp).
+    ``rest_at_end`` False leaves out each motion's final braking ramp (the online profiler,
+    whose ruckig target already stops there, jerk-limited).
     """
     motions = []
     for k, (first, last) in enumerate(motion_bounds(segments)):
         v0 = (start_speed if k == 0 else 0.0)
-        motions.append(_motion(segments, first, last, limits, v0, curvature_limits))
+        motions.append(_motion(segments, first, last, limits, v0, curvature_limits,
+                               rest_at_end))
     return Plan(tuple(motions))
 
 

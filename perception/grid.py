@@ -140,10 +140,3 @@ class LogOddsGrid:
     def known(self) -> np.ndarray:
         lo = self.logodds
         return (lo > self.model.occupied_above) | (lo < self.model.free_below)
-
-    def probability_image(self) -> np.ndarray:
-        """uint8 picture, 255 = free, 0 = occupied, 128 = unknown, row 0 at the top (+y up)."""
-        p = 1.0 / (1.0 + np.exp(self.logodds.astype(np.float32)))
-        img = (p * 255).astype(np.uint8)
-        img[self.logodds == 0] = 128
-        return img[::-1]

@@ -61,18 +61,15 @@ class LidarMapper:
         self.bad_beams = 0
         self.scans = 0
 
-    def integrate(self, scan: LaserScan, pose: tuple[float, float, float],
-                  mount=None) -> str | None:
+    def integrate(self, scan: LaserScan, pose: tuple[float, float, float]) -> str | None:
         """Add one scan taken with the robot at ``pose``; returns a rejection reason or None.
-
-        ``mount`` overrides the profile's lidar mount (log replay gives the laser's pose).
-        """
+        (A log that gives the laser's own pose goes with a zero ``lidar_mount``.)"""
         reason = check_geometry(scan, self.params.expected_beams)
         if reason:
             return reason
         if not all(math.isfinite(v) for v in pose):
             return "bad_pose"
-        sx, sy, syaw = sensor_pose(*pose, self.mount if mount is None else mount)
+        sx, sy, syaw = sensor_pose(*pose, self.mount)
         p = self.params
         r = scan.ranges.astype(np.float64)
         with np.errstate(invalid="ignore"):

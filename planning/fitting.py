@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numba as nb
 import numpy as np
 
 from optctl.messages import PathSegment
@@ -22,22 +23,34 @@ MAX_ARC_TURN_RAD = math.radians(150.0)
 _EPS = 1e-9
 
 
-def clean_polyline(points: np.ndarray, min_step_m: float = 1e-6) -> np.ndarray:
-    """Drop repeated points and points on a straight line between their neighbours."""
-    pts = [np.asarray(points[0], dtype=float)]
-    for p in np.asarray(points[1:], dtype=float):
-        if np.hypot(*(p - pts[-1])) > min_step_m:
-            pts.append(p)
-    out = [pts[0]]
-    for i in range(1, len(pts) - 1):
-        a, b, c = out[-1], pts[i], pts[i + 1]
+@nb.njit(cache=True)
+def _clean(pts, min_step_m):
+    n = len(pts)
+    keep = np.zeros(n, dtype=np.bool_)
+    idx = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):  # repeated points
+        if m == 0 or math.hypot(pts[i, 0] - pts[idx[m - 1], 0],
+                                pts[i, 1] - pts[idx[m - 1], 1]) > min_step_m:
+            idx[m] = i
+            m += 1
+    last = 0
+    keep[idx[0]] = True
+    for j in range(1, m - 1):  # points on a straight line between their neighbours
+        a, b, c = pts[idx[last]], pts[idx[j]], pts[idx[j + 1]]
         cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
         dot = (b[0] - a[0]) * (c[0] - b[0]) + (b[1] - a[1]) * (c[1] - b[1])
         if abs(cross) > 1e-9 * max(1.0, abs(dot)) or dot < 0:
-            out.append(b)
-    if len(pts) > 1:
-        out.append(pts[-1])
-    return np.array(out)
+            keep[idx[j]] = True
+            last = j
+    keep[idx[m - 1]] = True
+    return pts[keep]
+
+
+def clean_polyline(points: np.ndarray, min_step_m: float = 1e-6) -> np.ndarray:
+    """Drop repeated points and points on a straight line between their neighbours."""
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    return _clean(pts, float(min_step_m)) if len(pts) else pts
 
 
 def arc_limits(limits: sg.SegmentLimits, radius_m: float, max_lateral_accel: float,
@@ -67,22 +80,23 @@ def fit_segments(points: np.ndarray, start_psi: float, goal_psi: float | None,
 
     def turn_to(heading: float) -> None:
         nonlocal psi
-        turn = float(sg.wrap_angle(heading - psi))
+        turn = sg.wrap_angle(heading - psi)
         if abs(turn) > 0.5 * sg.GAP_TOLERANCE_RAD:
             out.append(sg.spin(x, y, psi, turn, limits))
         psi = heading
 
     n_legs = len(pts) - 1
     if n_legs >= 1:
-        heads = [math.atan2(pts[i + 1][1] - pts[i][1], pts[i + 1][0] - pts[i][0])
-                 for i in range(n_legs)]
-        lengths = [float(np.hypot(*(pts[i + 1] - pts[i]))) for i in range(n_legs)]
+        legs = np.diff(pts, axis=0)
+        heads = np.arctan2(legs[:, 1], legs[:, 0]).tolist()
+        lengths = np.hypot(legs[:, 0], legs[:, 1]).tolist()
+        pts = pts.tolist()
         # cut[i]: distance trimmed from both legs around vertex i + 1 by an arc (0: spin)
         cut = [0.0] * n_legs
         arcs: list[PathSegment | None] = [None] * n_legs
         R = float(min_turn_radius_m)
         for i in range(n_legs - 1):
-            theta = float(sg.wrap_angle(heads[i + 1] - heads[i]))
+            theta = sg.wrap_angle(heads[i + 1] - heads[i])
             if R <= 0 or abs(theta) < _EPS or abs(theta) > MAX_ARC_TURN_RAD:
                 continue
             d = R * math.tan(abs(theta) / 2)

@@ -545,3 +545,66 @@ def polyline_collisions(blocked: np.ndarray, points: np.ndarray, step: float = 4
             hit |= blocked[r[i], c[i + 1]].any() or blocked[r[i + 1], c[i]].any()
         bad += bool(hit)
     return bad
+
+
+@nb.njit(cache=True)
+def _is_obstacle(lethal, memo, r, c, disk):
+    """Is lethal cell (r, c) an obstacle behind the inflation, i.e. is every cell of the
+    disk around it lethal? (Off the grid counts as lethal, so border walls stay walls.)"""
+    state = memo[r, c]
+    if state != 0:
+        return state == 1
+    rows, cols = lethal.shape
+    hit = lethal[r, c] != 0
+    if hit:
+        for k in range(len(disk)):  # nearest offsets first: a free cell shows up early
+            rr, cc = r + disk[k, 0], c + disk[k, 1]
+            if 0 <= rr < rows and 0 <= cc < cols and lethal[rr, cc] == 0:
+                hit = False
+                break
+    memo[r, c] = 1 if hit else 2
+    return hit
+
+
+@nb.njit(cache=True)
+def footprint_hits(lethal, memo, origin_x, origin_y, resolution, poses, perimeter, polygon,
+                   disk, first_only):
+    """Per pose: does the footprint meet an obstacle behind a C-space map? With
+    ``first_only`` the scan stops at the first pose that does.
+
+    ``lethal`` is the (rows, cols) uint8 mask of lethal C-space cells; ``memo`` an int8
+    array of its shape, zero at first, that keeps cells already classified (reuse it for
+    the same map); ``disk`` the cell offsets within the inflation radius, nearest first.
+    The obstacles are the lethal cells whose whole disk is lethal (the inflation undone),
+    evaluated only under the samples,
+    so the cost follows the path, not the map size. ``polygon`` (the whole footprint) is
+    checked at the first pose, ``perimeter`` at every pose: a footprint moving continuously
+    can only meet an obstacle through its perimeter.
+    """
+    rows, cols = lethal.shape
+    out = np.zeros(len(poses), dtype=np.bool_)
+    for i in range(len(poses)):
+        x, y, psi = poses[i, 0], poses[i, 1], poses[i, 2]
+        cs, sn = math.cos(psi), math.sin(psi)
+        pts = polygon if i == 0 else perimeter
+        for j in range(len(pts)):
+            px = x + cs * pts[j, 0] - sn * pts[j, 1]
+            py = y + sn * pts[j, 0] + cs * pts[j, 1]
+            c = int(math.floor((px - origin_x) / resolution))
+            r = int(math.floor((py - origin_y) / resolution))
+            if 0 <= r < rows and 0 <= c < cols and _is_obstacle(lethal, memo, r, c, disk):
+                out[i] = True
+                break
+        if first_only and out[i]:
+            break
+    return out
+
+
+def disk_offsets(radius_cells: float) -> np.ndarray:
+    """(K, 2) (drow, dcol) offsets closer than ``radius_cells``, nearest first."""
+    k = int(math.ceil(radius_cells))
+    dr, dc = np.mgrid[-k:k + 1, -k:k + 1]
+    d = np.hypot(dr, dc).ravel()
+    keep = d < radius_cells
+    order = np.argsort(d[keep], kind="stable")
+    return np.column_stack([dr.ravel()[keep][order], dc.ravel()[keep][order]]).astype(np.int64)

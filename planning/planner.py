@@ -12,17 +12,26 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
-from optctl.messages import (CrawlerState, CSpaceGrid, Goal, PathList, PathSegment,
-                             PoseEstimate, PoseGoal, SegType, Status)
+from optctl.messages import (
+    CrawlerState,
+    CSpaceGrid,
+    Goal,
+    PathSegment,
+    PoseEstimate,
+    PoseGoal,
+    SegType,
+    Status,
+)
 from optctl.node import Node
 from optctl.params import PlannerParams, RobotProfile
-from perception.fusion import footprint_cost, footprint_samples, fuse
+from perception.fusion import footprint_samples, fuse
 from planning import segments as sg
 from planning.bug import follow_boundary
 from planning.fitting import arc_limits, fit_segments
-from planning.grid_search import GridSearch, line_cost
+from planning.grid_search import GridSearch, disk_offsets, footprint_hits, line_cost
 
 
 @dataclass(frozen=True)
@@ -52,25 +61,6 @@ def estimated_time_s(segments: Sequence[PathSegment]) -> float:
     return total
 
 
-def spine_samples(profile: RobotProfile, spacing_m: float) -> np.ndarray:
-    """Footprint points at least the inscribed radius (less half a cell) inside the polygon.
-
-    A C-space map is already inflated by the inscribed radius, so the footprint touches an
-    obstacle where this eroded footprint touches a lethal cell; checking the whole polygon
-    would count the inflation twice.
-    """
-    points = footprint_samples(profile.footprint, spacing_m)
-    polygon = np.asarray(profile.footprint, dtype=float)
-    a, b = polygon, np.roll(polygon, -1, axis=0)
-    ab = b - a
-    t = np.clip(np.einsum("nij,ij->ni", points[:, None, :] - a, ab) / np.sum(ab * ab, axis=1),
-                0.0, 1.0)
-    nearest = a + t[..., None] * ab
-    depth = np.min(np.linalg.norm(points[:, None, :] - nearest, axis=2), axis=1)
-    keep = points[depth >= profile.inscribed_radius_m - spacing_m]
-    return keep if len(keep) else np.zeros((1, 2))
-
-
 class GridPlanner:
     """Plans on one fused C-space grid; keeps its search workspace between calls."""
 
@@ -79,7 +69,9 @@ class GridPlanner:
         self.profile = profile
         self.limits = sg.SegmentLimits.from_profile(profile)
         self._search: GridSearch | None = None
-        self._spine: dict[float, np.ndarray] = {}
+        self._samples: dict = {}
+        self._lethal: tuple[CSpaceGrid, np.ndarray, np.ndarray] | None = None
+        self._clear: tuple[CSpaceGrid, np.ndarray] | None = None
 
     # -- maps ---------------------------------------------------------------------------
     def costs(self, grid: CSpaceGrid) -> np.ndarray:
@@ -93,27 +85,89 @@ class GridPlanner:
         w[cost >= self.params.lethal_cost] = np.inf
         return w
 
-    def spine(self, grid: CSpaceGrid) -> np.ndarray:
+    def samples(self, grid: CSpaceGrid) -> tuple[np.ndarray, np.ndarray]:
+        """The footprint's perimeter sampled at a cell (the obstacles behind the maps are
+        whole cells), and the whole polygon at half a cell."""
         key = grid.resolution_m
-        if key not in self._spine:
-            self._spine[key] = spine_samples(self.profile, grid.resolution_m / 2)
-        return self._spine[key]
+        if key not in self._samples:
+            polygon = np.asarray(self.profile.footprint, dtype=float)
+            edges = []
+            for a, b in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
+                n = max(1, int(np.ceil(np.linalg.norm(b - a) / key)))
+                edges.append(a + (np.arange(n)[:, None] / n) * (b - a))
+            self._samples[key] = (np.concatenate(edges),
+                                  footprint_samples(self.profile.footprint, key / 2))
+        return self._samples[key]
 
-    def blocked_at(self, grid: CSpaceGrid, segments: Sequence[PathSegment]) -> np.ndarray:
-        """Mask of the samples (<= half a cell apart) of a path where the footprint collides,
-        and the samples; off-map counts as unknown."""
+    def _disk(self, res: float) -> np.ndarray:
+        key = ("disk", res)
+        if key not in self._samples:
+            self._samples[key] = disk_offsets(self.profile.inscribed_radius_m / res - 0.5)
+        return self._samples[key]
+
+    def lethal(self, grid: CSpaceGrid) -> np.ndarray:
+        """uint8 mask of the cells the robot's centre may not enter; cached per map."""
+        if self._lethal is None or self._lethal[0] is not grid:
+            cells = grid.cells.astype(np.int16)
+            mask = cells >= self.params.lethal_cost
+            if not self.params.unknown_is_free:
+                mask |= cells < 0
+            self._lethal = (grid, np.ascontiguousarray(mask.view(np.uint8)),
+                            np.zeros(mask.shape, dtype=np.int8))
+        return self._lethal[1]
+
+    def _clearance(self, grid: CSpaceGrid, w: np.ndarray) -> np.ndarray:
+        """Metres from every cell centre to the nearest blocked cell; cached per map."""
+        if self._clear is None or self._clear[0] is not grid:
+            self._clear = (grid, _distance_to_blocked(w) * grid.resolution_m)
+        return self._clear[1]
+
+    def _with_margin(self, grid: CSpaceGrid, w: np.ndarray, margin_m: float, start_xy,
+                     goal_xy) -> np.ndarray:
+        """``w`` with cells within ``margin_m`` of a blocked one blocked too, except around
+        the start and the goal (so a robot beside a wall can still leave and arrive)."""
+        res = grid.resolution_m
+        k = margin_m / res
+        if k <= 3:  # a small disk: a dilation is far cheaper than a distance transform
+            dr, dc = np.mgrid[-3:4, -3:4]
+            kernel = (np.hypot(dr, dc) <= k).astype(np.uint8)
+            near = cv2.dilate(np.ascontiguousarray((~(w < np.inf)).view(np.uint8)), kernel,
+                              borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+        else:
+            near = self._clearance(grid, w) <= margin_m
+        out = np.where(near, np.float32(np.inf), w)
+        rows, cols = w.shape
+        n = int(math.ceil(k)) + 1
+        for x, y in (start_xy, goal_xy):
+            c, r = int(x), int(y)
+            r0, r1 = max(0, r - n), min(rows, r + n + 1)
+            c0, c1 = max(0, c - n), min(cols, c + n + 1)
+            out[r0:r1, c0:c1] = w[r0:r1, c0:c1]
+        return out
+
+    def blocked_at(self, grid: CSpaceGrid, segments: Sequence[PathSegment],
+                   first_only: bool = False):
+        """Mask of the samples (<= half a cell apart, spins swept at the footprint's corners)
+        of a path where the footprint meets an obstacle, and the sampled poses."""
         radius = max(self.profile.circumscribed_radius_m, 1e-3)
         poses, _ = sg.sample_path(segments, grid.resolution_m / 2, radius_m=radius)
-        cost = footprint_cost(grid, poses, self.spine(grid), outside=-1)
-        unknown = 0 if self.params.unknown_is_free else self.params.lethal_cost
-        cost = np.where(cost < 0, unknown, cost)
-        return cost >= self.params.lethal_cost, poses
+        # the obstacles behind the C-space: lethal cells whose whole disk of the inscribed
+        # radius (less half a cell for the maps' rounding) is lethal, so the real polygon is
+        # checked without counting the inflation twice (gaps too narrow for the robot's
+        # width stay filled, which is conservative)
+        perimeter, polygon = self.samples(grid)
+        res = grid.resolution_m
+        disk = self._disk(res)
+        lethal = self.lethal(grid)
+        bad = footprint_hits(lethal, self._lethal[2], grid.origin_x, grid.origin_y, res, poses,
+                             perimeter, polygon, disk, first_only)
+        return bad, poses
 
     def first_blocked_m(self, grid: CSpaceGrid, segments: Sequence[PathSegment]) -> float:
         """Metres along the path (spins counted by their pivot) to the first collision."""
         if not segments:
             return math.inf
-        bad, poses = self.blocked_at(grid, segments)
+        bad, poses = self.blocked_at(grid, segments, first_only=True)
         if not bad.any():
             return math.inf
         i = int(np.argmax(bad))
@@ -167,8 +221,8 @@ class GridPlanner:
         return failures[0]
 
     def _goal_cell(self, grid, w, goal: Goal):
-        """(gx, gy) in cell units, the goal moved within the tolerance if needed, or a
-        failing result."""
+        """(gx, gy) in cell units, or a failing result. A blocked goal is moved, if the
+        tolerance allows, to the nearest cell where the footprint fits at any heading."""
         res = grid.resolution_m
         gx, gy = (goal.x - grid.origin_x) / res, (goal.y - grid.origin_y) / res
         rows, cols = w.shape
@@ -183,7 +237,8 @@ class GridPlanner:
             c0, c1 = max(0, int(gx - tol)), min(cols, int(gx + tol) + 1)
             rr, cc = np.mgrid[r0:r1, c0:c1]
             d = np.hypot(cc + 0.5 - gx, rr + 0.5 - gy)
-            ok = (w[r0:r1, c0:c1] < np.inf) & (d <= tol)
+            spin_margin = self._margins(grid)[-1]
+            ok = (self._clearance(grid, w)[r0:r1, c0:c1] > spin_margin) & (d <= tol)
             if ok.any():
                 i = np.argmin(np.where(ok, d, np.inf))
                 return (float(cc.flat[i] + 0.5), float(rr.flat[i] + 0.5)), None
@@ -192,39 +247,72 @@ class GridPlanner:
 
     def _plan_one(self, grid, w, start, start_xy, goal: Goal, prefix) -> PlanResult:
         target, failure = self._goal_cell(grid, w, goal)
-        if failure is not None and failure.state == "goal_off_map":
-            return failure
+        if failure is not None:
+            return failure  # off the map or inside an obstacle: said, never moved silently
         res = grid.resolution_m
-        search_goal = target if target is not None else (
-            (goal.x - grid.origin_x) / res, (goal.y - grid.origin_y) / res)
-        result = self._search.search(w, start_xy, search_goal, uniform=False,
-                                     heuristic_weight=self.params.heuristic_weight)
+        search_goal = target
+        moved = math.hypot(target[0] * res + grid.origin_x - goal.x,
+                           target[1] * res + grid.origin_y - goal.y)
+        _, side, spin = self._margins(grid)
+        # first with room for the footprint's sides, then to spin anywhere, then without;
+        # a failed search with a margin goes straight to the one without
+        plan_margins, tried, reached_any = [side, spin, 0.0], [], False
+        while plan_margins:
+            margin = plan_margins.pop(0)
+            tried.append(margin)
+            wm = w if margin == 0 else self._with_margin(grid, w, margin, start_xy, target)
+            result = self._search.search(wm, start_xy, search_goal, uniform=False,
+                                         heuristic_weight=self.params.heuristic_weight)
+            if not result.reached:
+                plan_margins = [m for m in plan_margins if m == 0.0]
+                continue
+            reached_any = True
+            points = result.waypoints * res + (grid.origin_x, grid.origin_y)
+            segs = sg.concatenate(prefix, self._fit(grid, wm, points, start[2], goal.psi))
+            if not math.isfinite(self.first_blocked_m(grid, segs)):
+                state, detail = "ok", f"{len(segs)} segments, {sg.path_length_m(segs):.2f} m"
+                if margin > 0:
+                    detail += f", kept {margin:.2f} m off the C-space obstacles"
+                if moved > 1e-9:
+                    state = "goal_moved"
+                    detail = f"goal moved {moved:.3f} m to the nearest free pose; " + detail
+                return PlanResult(state, segs, detail, goal, estimated_time_s(segs))
+        if reached_any:
+            return PlanResult("footprint_blocked", detail="a path exists for the robot's "
+                              "centre but the footprint collides on every one tried "
+                              f"(margins {', '.join(f'{m:.2f}' for m in tried)} m)", goal=goal)
         points = result.waypoints * res + (grid.origin_x, grid.origin_y)
-        moved = 0.0
-        if target is not None:
-            moved = math.hypot(target[0] * res + grid.origin_x - goal.x,
-                               target[1] * res + grid.origin_y - goal.y)
-        if result.reached:
-            segs = self._fit(grid, w, points, start[2], goal.psi)
-            segs = sg.concatenate(prefix, segs)
-            state, detail = "ok", f"{len(segs)} segments, {sg.path_length_m(segs):.2f} m"
-            if moved > 1e-9:
-                state = "goal_moved"
-                detail = f"goal moved {moved:.3f} m to the nearest free pose; " + detail
-            return PlanResult(state, segs, detail, goal, estimated_time_s(segs))
-        # no path: go to the reachable pose nearest the goal, then follow the boundary
-        free = w < np.inf
+        # no path: go to the reachable pose nearest the goal, then follow the boundary, both
+        # kept far enough from it that the footprint can spin anywhere on the way
+        reach = self._margins(grid)[-1]
+        free = self._clearance(grid, w) > reach
+        if free[int(start_xy[1]), int(start_xy[0])]:
+            result = self._search.search(np.where(free, w, np.float32(np.inf)), start_xy,
+                                         search_goal, heuristic_weight=self.params.heuristic_weight)
+            points = result.waypoints * res + (grid.origin_x, grid.origin_y)
+        else:
+            free = w < np.inf
         end_cell = (int(result.waypoints[-1][0]), int(result.waypoints[-1][1]))
         steps = int(self.params.bug_follow_m / res)
         walk = follow_boundary(free, end_cell, search_goal, start_xy, steps)
-        walk_pts = _simplify(w, walk + 0.5) * res + (grid.origin_x, grid.origin_y)
+        walk_pts = _simplify(np.where(free, w, np.float32(np.inf)), walk + 0.5) * res + (
+            grid.origin_x, grid.origin_y)
         all_pts = np.vstack([points, walk_pts[1:]])
         segs = sg.concatenate(prefix, self._fit(grid, w, all_pts, start[2], None))
         near = math.hypot(points[-1][0] - goal.x, points[-1][1] - goal.y)
-        why = failure.detail if failure is not None else "no path to the goal in the map"
-        return PlanResult("partial", segs, f"{why}; partial path to {near:.2f} m from the goal"
-                          f" then {len(walk) - 1} cells of boundary following", goal,
-                          estimated_time_s(segs))
+        return PlanResult("partial", segs, "no path to the goal in the map; partial path to "
+                          f"{near:.2f} m from the goal then {len(walk) - 1} cells of "
+                          "boundary following", goal, estimated_time_s(segs))
+
+    def _margins(self, grid: CSpaceGrid) -> tuple[float, ...]:
+        """Extra clearances (m) to search with when a path's footprint check fails: none,
+        enough for the footprint's sides on lines, enough to spin anywhere."""
+        res = grid.resolution_m
+        r = self.profile.inscribed_radius_m
+        half_width = float(np.max(np.abs(np.asarray(self.profile.footprint)[:, 1])))
+        side = max(half_width - r, 0.0) + res
+        spin = max(self.profile.circumscribed_radius_m - r, 0.0) + res
+        return (0.0, side, spin)
 
     def _fit(self, grid, w, points, start_psi, goal_psi) -> tuple[PathSegment, ...]:
         p = self.profile
@@ -257,6 +345,12 @@ class GridPlanner:
                                       seg.max_spin, seg.max_accel, seg.max_decel)
             out.append(seg)
         return tuple(out)
+
+
+def _distance_to_blocked(w: np.ndarray) -> np.ndarray:
+    """Cells from every cell centre to the nearest blocked one (exact Euclidean, OpenCV)."""
+    free = np.ascontiguousarray((w < np.inf).view(np.uint8))
+    return cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
 
 
 def _simplify(w: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -73,15 +73,18 @@ class SegmentLimits:
 
 def wrap_angle(angle):
     """Angle(s) wrapped to [-pi, pi)."""
+    kind = type(angle)
+    if kind is float or kind is int:
+        return (angle + math.pi) % (2 * math.pi) - math.pi
     return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
 
 
 # --------------------------------------------------------------------------- constructors
 
 
-def _segment(seg_type, ref_x, ref_y, psi, length, curvature, limits) -> PathSegment:
-    return PathSegment(SegType(seg_type), float(ref_x), float(ref_y),
-                       float(wrap_angle(psi)), float(length), float(curvature),
+def _segment(seg_type: SegType, ref_x, ref_y, psi, length, curvature, limits) -> PathSegment:
+    return PathSegment(seg_type, float(ref_x), float(ref_y),
+                       wrap_angle(float(psi)), float(length), float(curvature),
                        limits.max_speed, limits.max_spin, limits.max_accel, limits.max_decel)
 
 
@@ -118,8 +121,24 @@ def _clamp(seg: PathSegment, s):
     return np.clip(np.asarray(s, dtype=float), 0.0, seg.length)
 
 
+def _pose_scalar(seg: PathSegment, s: float) -> tuple[float, float, float]:
+    s = min(max(s, 0.0), seg.length)
+    psi0 = seg.init_tan_angle
+    if seg.seg_type == SegType.LINE:
+        return seg.ref_x + s * math.cos(psi0), seg.ref_y + s * math.sin(psi0), psi0
+    if seg.seg_type == SegType.ARC:
+        k = seg.curvature
+        psi = psi0 + k * s
+        return seg.ref_x + math.sin(psi) / k, seg.ref_y - math.cos(psi) / k, wrap_angle(psi)
+    if seg.seg_type == SegType.SPIN_IN_PLACE:
+        return seg.ref_x, seg.ref_y, wrap_angle(psi0 + math.copysign(s, seg.curvature))
+    raise InvalidSegmentError(-1, f"unknown segment type {seg.seg_type!r}")
+
+
 def pose_at(seg: PathSegment, s):
     """(x, y, psi) at distance ``s`` (radians turned on a spin); vectorised over ``s``."""
+    if isinstance(s, float | int):
+        return _pose_scalar(seg, float(s))
     s = _clamp(seg, s)
     psi0 = seg.init_tan_angle
     if seg.seg_type == SegType.LINE:
@@ -136,11 +155,11 @@ def pose_at(seg: PathSegment, s):
 
 
 def start_pose(seg: PathSegment) -> tuple[float, float, float]:
-    return tuple(float(v) for v in pose_at(seg, 0.0))
+    return _pose_scalar(seg, 0.0)
 
 
 def end_pose(seg: PathSegment) -> tuple[float, float, float]:
-    return tuple(float(v) for v in pose_at(seg, seg.length))
+    return _pose_scalar(seg, seg.length)
 
 
 def curvature_at(seg: PathSegment, s=0.0):
@@ -190,22 +209,25 @@ def path_length_m(segments: Iterable[PathSegment]) -> float:
 # --------------------------------------------------------------------------- validation
 
 
+_TYPES = frozenset(SegType)
+
+
 def _check_segment(i: int, seg: PathSegment) -> None:
-    try:
-        kind = SegType(seg.seg_type)
-    except ValueError:
-        raise InvalidSegmentError(i, f"unknown segment type {seg.seg_type!r}") from None
-    numbers = (seg.ref_x, seg.ref_y, seg.init_tan_angle, seg.length, seg.curvature)
-    if not all(math.isfinite(v) for v in numbers):
+    if seg.seg_type not in _TYPES:
+        raise InvalidSegmentError(i, f"unknown segment type {seg.seg_type!r}")
+    if not math.isfinite(seg.ref_x + seg.ref_y + seg.init_tan_angle + seg.length
+                         + seg.curvature):
         raise InvalidSegmentError(i, "geometry is not finite")
     if seg.length < 0:
         raise InvalidSegmentError(i, f"length {seg.length} < 0")
-    if kind != SegType.LINE and seg.curvature == 0:
-        raise InvalidSegmentError(i, f"{kind.name} needs a non-zero curvature")
-    for name in ("max_speed", "max_spin", "max_accel", "max_decel"):
-        value = getattr(seg, name)
-        if not (math.isfinite(value) and value > 0):
-            raise InvalidSegmentError(i, f"{name} must be finite and > 0, got {value}")
+    if seg.seg_type != SegType.LINE and seg.curvature == 0:
+        raise InvalidSegmentError(i, f"{SegType(seg.seg_type).name} needs a non-zero curvature")
+    limits = (seg.max_speed, seg.max_spin, seg.max_accel, seg.max_decel)
+    if not (math.isfinite(sum(limits)) and min(limits) > 0):
+        for name in ("max_speed", "max_spin", "max_accel", "max_decel"):
+            value = getattr(seg, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InvalidSegmentError(i, f"{name} must be finite and > 0, got {value}")
 
 
 def validate(segments: Iterable[PathSegment]) -> tuple[PathSegment, ...]:
@@ -217,7 +239,7 @@ def validate(segments: Iterable[PathSegment]) -> tuple[PathSegment, ...]:
             x0, y0, psi0 = end_pose(path[i - 1])
             x1, y1, psi1 = start_pose(seg)
             gap_m = math.hypot(x1 - x0, y1 - y0)
-            gap_rad = abs(float(wrap_angle(psi1 - psi0)))
+            gap_rad = abs(wrap_angle(psi1 - psi0))
             if gap_m > GAP_TOLERANCE_M or gap_rad > GAP_TOLERANCE_RAD:
                 raise DiscontinuousPathError(i, gap_m, gap_rad)
     return path
@@ -301,7 +323,7 @@ def remainder(segments: Sequence[PathSegment], index: int, s: float) -> tuple[Pa
     rest = tuple(segments[index + 1:])
     if seg.length - s <= 0:
         return rest
-    x, y, psi = (float(v) for v in pose_at(seg, s))
+    x, y, psi = _pose_scalar(seg, s)
     if seg.seg_type == SegType.LINE:
         first = PathSegment(seg.seg_type, x, y, seg.init_tan_angle, seg.length - s, 0.0,
                             seg.max_speed, seg.max_spin, seg.max_accel, seg.max_decel)

@@ -151,3 +151,25 @@ def test_roboclaw_read_failures_are_counted():
 def test_roboclaw_missing_port_is_a_user_error(tmp_path):
     with pytest.raises(UserError, match="does not exist"):
         RoboclawMotors(DriversParams(base_port=str(tmp_path / "ttyACM9")))
+
+
+def test_roboclaw_permission_denied_is_a_user_error(tmp_path, monkeypatch):
+    port = tmp_path / "ttyACM0"
+    port.write_bytes(b"")
+    monkeypatch.setattr("robot_io.base.os.access", lambda path, mode: False)
+    with pytest.raises(UserError, match="dialout"):
+        RoboclawMotors(DriversParams(base_port=str(port)))
+
+
+def test_roboclaw_that_does_not_answer_is_a_user_error():
+    import os
+    import tty
+
+    master, slave = os.openpty()
+    try:
+        tty.setraw(master)
+        with pytest.raises(UserError, match="no RoboClaw answers"):
+            RoboclawMotors(DriversParams(base_port=os.ttyname(slave)))
+    finally:
+        os.close(master)
+        os.close(slave)

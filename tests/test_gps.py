@@ -18,7 +18,7 @@ from optctl.bus import Bus
 from optctl.errors import FormatError, UserError
 from optctl.messages import FixStatus
 from optctl.params import DriversParams, RobotProfile
-from robot_io import gps as gps_module
+from robot_io import serial_port
 from robot_io.formats.nmea import NmeaDecoder, read_nmea
 from robot_io.gps import GpsSerialDriver
 
@@ -149,13 +149,13 @@ def _stream(driver: GpsSerialDriver, master: int, data: bytes, now: float = 0.0,
             chunk: int = 512) -> float:
     """Write ``data`` in chunks, stepping the driver until it has read each one."""
     for start in range(0, len(data), chunk):
-        target = driver.bytes_read + os.write(master, data[start:start + chunk])
+        target = driver.port.bytes_read + os.write(master, data[start:start + chunk])
         for _ in range(1000):
-            if driver.bytes_read >= target:
+            if driver.port.bytes_read >= target:
                 break
             driver.step(now)
             now += 0.05
-        assert driver.bytes_read == target
+        assert driver.port.bytes_read == target
     return now
 
 
@@ -234,7 +234,7 @@ def test_device_sending_only_garbage(pty_port):
     assert received == [] and counters.fixes == 0
     assert counters.garbage_bytes + counters.checksum_errors + counters.parse_errors + \
         counters.missing_checksum + counters.unsupported > 0
-    assert driver.connected
+    assert driver.port.connected
 
 
 def test_reconnects_when_port_goes_away(shared_data, tmp_path):
@@ -251,13 +251,13 @@ def test_reconnects_when_port_goes_away(shared_data, tmp_path):
         before = len(received)
         first.close()  # unplugged
         driver.step(now)
-        assert not driver.connected and driver.disconnects == 1
+        assert not driver.port.connected and driver.port.disconnects == 1
         link.unlink()
         driver.step(now + 0.6)  # the device is not back yet: counted, retried later
-        assert driver.failed_reopens == 1
+        assert driver.port.failed_reopens == 1
         link.symlink_to(second.name)
         driver.step(now + 1.2)
-        assert driver.connected and driver.reconnects == 1
+        assert driver.port.connected and driver.port.reconnects == 1
         _stream(driver, second.master, b"".join(lines[half:]), now + 1.3)
         assert before > 20 and len(received) > before + 20
     finally:
@@ -274,7 +274,7 @@ def test_permission_denied_is_a_user_error(monkeypatch):
     def denied(**kwargs):
         raise serial.SerialException(errno.EACCES, "could not open port: [Errno 13] "
                                                    "Permission denied")
-    monkeypatch.setattr(gps_module.serial, "Serial", denied)
+    monkeypatch.setattr(serial_port.serial, "Serial", denied)
     with pytest.raises(UserError, match="dialout"):
         GpsSerialDriver(DriversParams(), RobotProfile(), port="/dev/ttyS0")
 
@@ -294,3 +294,34 @@ def test_nmea_log_with_truncated_last_line(shared_data, tmp_path):
     assert fixes == whole_fixes and len(fixes) > 700
     with pytest.raises(FormatError):
         read_nmea(tmp_path / "missing.nmea")
+
+
+def test_mutated_sentences_never_escape_the_decoder(shared_data):
+    """Real sentences with characters changed, dropped or added and the checksum made to
+    fit again: every one is decoded, counted as an error or ignored; none raises."""
+    lines = (shared_data / "gps_nmea" / "gpsd_testlogs" / "bundg_zeus_9.log").read_text() \
+        .splitlines()
+    rng = random.Random(11)
+    decoder = NmeaDecoder()
+    for _ in range(3000):
+        chars = list(rng.choice(lines))
+        for _ in range(rng.randint(1, 4)):
+            k = rng.randrange(len(chars))
+            op = rng.random()
+            if op < 0.4:
+                chars[k] = rng.choice(",.*$0123456789ABCDEFNSEWAV-")
+            elif op < 0.7:
+                del chars[k]
+            else:
+                chars.insert(k, rng.choice(",.0123456789-"))
+        text = "".join(chars)
+        if text.startswith("$") and "*" in text:
+            body = text[1:text.index("*")]
+            checksum = 0
+            for ch in body:
+                checksum ^= ord(ch)
+            text = f"${body}*{checksum:02X}"
+        for fix in decoder.feed((text + "\r\n").encode()):
+            assert abs(fix.latitude_deg) <= 90 and abs(fix.longitude_deg) <= 180
+    counters = decoder.counters
+    assert counters.parse_errors > 100 and counters.fixes > 50

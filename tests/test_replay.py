@@ -11,6 +11,7 @@ from optctl.errors import FormatError, UserError
 from optctl.executors import RealTimeExecutor, SimExecutor
 from optctl.params import DriversParams, RobotProfile
 from robot_io.formats import urg
+from robot_io.formats.carmen import CarmenLog
 from robot_io.replay import CarmenReplay, NmeaReplay, UrgReplay
 
 PARAMS = DriversParams(replay_rate_hz=100.0)
@@ -82,7 +83,7 @@ def test_urg_log_with_truncated_last_line(shared_data, tmp_path):
 
 def test_encoder_poses_turn_counter_clockwise_with_the_right_wheel():
     log = urg.parse_urg("\n".join(
-        " ".join(["%d" % (i * 100000), "0", str(0), str(i * 100)] + ["0"] * 20 + ["500"] * 683)
+        " ".join([str(i * 100000), "0", "0", str(i * 100)] + ["0"] * 20 + ["500"] * 683)
         for i in range(11)))
     poses = urg.encoder_poses(log)
     d_right = 1000 * urg.METRES_PER_COUNT
@@ -91,17 +92,31 @@ def test_encoder_poses_turn_counter_clockwise_with_the_right_wheel():
 
 
 def test_carmen_replay_reproduces_logged_odometry(shared_data):
-    node = CarmenReplay(PARAMS, PROFILE, path=shared_data / "carmen" / "aces-corrected.log.gz")
+    path = shared_data / "carmen" / "aces-corrected.log.gz"
+    node = CarmenReplay(PARAMS, PROFILE, path=path)
     scans = [m for _, topic, m in node.records if topic == "scan"]
     odom = [m for _, topic, m in node.records if topic == "odom_raw"]
-    assert len(scans) == 440 and len(odom) == 7814 and node.skipped == 0
-    # integrating the published wheel travel on the profile's track gives the ODOM poses back
+    # 7814 ODOM lines, of which 440 are GMapping's stamp-0 echoes after each FLASER
+    assert len(scans) == 440 and len(odom) == 7814 - 440 and node.skipped == 440
+    reference = []
+    for record in CarmenLog(path, kinds=("ODOM",)):
+        if not reference or record.stamp > reference[-1][0]:
+            reference.append((record.stamp, record.x, record.y, record.theta))
+    ref = np.array(reference)[:, 1:]
+    # integrating the published wheel travel on the profile's track gives the poses back
     left = np.array([m.left_distance_m for m in odom])
     right = np.array([m.right_distance_m for m in odom])
-    track = PROFILE.track_width_m
-    psi = (right - left) / track
-    assert abs(psi[-1] - psi[0]) > 1.0  # the robot turns in this log
-    assert all(m.stamp >= 0 for m in odom) and all(np.isnan(m.gyro_z) for m in odom[:5])
+    d_s = np.diff(left + right) / 2
+    d_psi = np.diff(right - left) / PROFILE.track_width_m
+    psi = ref[0, 2] + np.concatenate(([0.0], np.cumsum(d_psi)))
+    mid = psi[:-1] + d_psi / 2
+    x = ref[0, 0] + np.concatenate(([0.0], np.cumsum(d_s * np.cos(mid))))
+    y = ref[0, 1] + np.concatenate(([0.0], np.cumsum(d_s * np.sin(mid))))
+    heading_error = np.abs(np.remainder(psi - ref[:, 2] + np.pi, 2 * np.pi) - np.pi)
+    path_length = np.hypot(np.diff(ref[:, 0]), np.diff(ref[:, 1])).sum()
+    assert heading_error.max() < 1e-9
+    assert np.hypot(x - ref[:, 0], y - ref[:, 1]).max() < 0.005 * path_length  # 335 m
+    assert all(np.isnan(m.gyro_z) for m in odom[:5])
 
 
 def test_nmea_replay_one_fix_per_second(shared_data):
@@ -115,3 +130,30 @@ def test_nmea_replay_one_fix_per_second(shared_data):
     np.testing.assert_allclose(np.diff(stamps), 1.0)
     assert abs(fixes[0][1].latitude_deg - 60.02) < 0.01
     assert abs(fixes[0][1].longitude_deg - 30.23) < 0.01
+
+
+def test_image_folder_and_video_replay(shared_data, tmp_path):
+    import cv2
+
+    from robot_io.replay import ImageReplay
+
+    folder = shared_data / "igvc" / "images"
+    node = ImageReplay(DriversParams(camera_fps=5.0), PROFILE, path=folder)
+    executor = SimExecutor([node])
+    frames = _record(executor, "camera/image")
+    executor.run_until(node.count / 5.0 + 0.05)
+    assert node.done and len(frames) == node.count == 9
+    np.testing.assert_allclose([m.stamp for _, m in frames], np.arange(9) / 5.0)
+    assert frames[0][1].data.shape == (768, 1024, 3)
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 4.0, (320, 240))
+    for path in node.frames[:6]:
+        writer.write(cv2.resize(cv2.imread(str(path)), (320, 240)))
+    writer.release()
+    clip = ImageReplay(DriversParams(), PROFILE, path=video)
+    executor = SimExecutor([clip])
+    frames = _record(executor, "camera/image")
+    executor.run_until(2.0)
+    assert len(frames) == 6 and frames[1][1].stamp == pytest.approx(0.25)  # the video's 4 fps
+    with pytest.raises(UserError, match="does not exist"):
+        ImageReplay(DriversParams(), PROFILE, path=tmp_path / "none")

@@ -184,3 +184,22 @@ def test_same_seed_gives_identical_scans():
     assert a.shape == (150, 181)
     assert np.array_equal(a, b) and truth_a == truth_b
     assert not np.array_equal(a, c)
+
+
+def test_sonar_echo_from_barrel_off_axis_inside_the_cone():
+    from robot_io.sim.world import world_from_text
+
+    # a barrel 0.17 rad off the front sonar's axis, nearer than the wall straight ahead
+    world = world_from_text("""
+walls: [{start: [4.0, -3.0], end: [4.0, 3.0], thickness_m: 0.0}]
+circles: [{x: 2.0, y: 0.3, radius_m: 0.2}]
+""")
+    params = SimSonarParams(range_noise_m=0.0, rays_per_cone=41)
+    model = DiffDriveModel(PROFILE)
+    sonar = SimSonar(params, PROFILE, world, model, np.random.default_rng(0))
+    front = PROFILE.sonar_mounts[0]  # at (0.3, 0) looking along +x
+    nearest = math.hypot(2.0 - front.x, 0.3) - 0.2  # to the barrel's nearest point
+    assert math.atan2(0.3, 2.0 - front.x) < params.beam_width_rad / 2
+    reading = sonar.measure(0.0)[0]
+    assert nearest <= reading < nearest + 0.01  # the cone's rays sample the barrel finely
+    assert reading < 4.0 - front.x

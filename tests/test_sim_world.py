@@ -173,3 +173,15 @@ def test_shipped_worlds_goals_reachable_with_wide_gaps():
     gaps = np.linalg.norm(centres[:, None] - centres[None], axis=2) - 0.6
     assert gaps[~np.eye(len(centres), dtype=bool)].min() >= 1.2
     assert {c.color for c in igvc.circles} == {"orange", "white"}
+
+
+def test_load_world_errors_are_user_errors(tmp_path):
+    from optctl.errors import UserError
+
+    path = tmp_path / "small.map"
+    path.write_text(SMALL_MAP)
+    with pytest.raises(UserError, match="resolution"):
+        load_world(path)
+    with pytest.raises(UserError, match="no such world"):
+        load_world(tmp_path / "missing.map", 0.1)
+    assert load_world(path, 0.25).grid.shape == (3, 4)

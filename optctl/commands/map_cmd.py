@@ -49,11 +49,32 @@ def carmen_scans(path: str, args, problems: list[str]) -> Iterator:
             record.x, record.y, record.theta)
 
 
-FORMATS: dict[str, Callable] = {"carmen": carmen_scans}
+def urg04lx_scans(path: str, args, problems: list[str]) -> Iterator:
+    """BreezySLAM's Hokuyo URG-04LX logs, posed by the wheel encoders alone (raw odometry)."""
+    import dataclasses
+
+    from robot_io.formats import urg
+
+    log = urg.read_urg(path)
+    if log.skipped_lines:
+        problems.append(f"{Path(path).name}: skipped {len(log.skipped_lines)} malformed "
+                        f"line(s) (first: line {log.skipped_lines[0]})")
+    for scan, pose in urg.scans_with_poses(log):
+        if args.max_range is not None:
+            scan = dataclasses.replace(scan, range_max=args.max_range)
+        yield scan, pose
+
+
+FORMATS: dict[str, Callable] = {"carmen": carmen_scans, "urg04lx": urg04lx_scans}
+#: file extension -> format when --format is auto (anything else: carmen)
+EXTENSIONS = {".dat": "urg04lx"}
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("log", help="laser log (CARMEN text, plain or .gz)")
+    parser.add_argument("log", help="laser log (CARMEN text, plain or .gz; URG-04LX .dat)")
+    parser.add_argument("--format", choices=("auto", *FORMATS), default="auto",
+                        help="log format (default: from the extension, .dat = urg04lx, "
+                             "else carmen)")
     parser.add_argument("--out", help="PNG to write (default: LOG's name + .map.png here)")
     parser.add_argument("--resolution", type=float, default=0.05, help="metres per cell")
     parser.add_argument("--max-range", type=float, default=None,
@@ -72,14 +93,21 @@ def build_map(scans: list, resolution_m: float, log_odds_miss: float = SURVEY_MI
     import dataclasses
     import time
 
+    import numpy as np
+
     from optctl.params import GridParams, LidarMapperParams, MountPose, RobotProfile
     from perception.lidar_mapper import LidarMapper
 
-    params = LidarMapperParams(grid=GridParams(resolution_m=resolution_m),
-                               log_odds_miss=log_odds_miss)
+    poses = np.array([pose for _, pose in scans])
+    lo, hi = poses[:, :2].min(axis=0), poses[:, :2].max(axis=0)
+    # sized to the trajectory plus 10 m: the grid rarely has to grow while timed; every
+    # return of the log is used (and judged), however far
+    params = LidarMapperParams(grid=GridParams(resolution_m=resolution_m,
+                                               initial_size_m=float((hi - lo).max()) + 20.0),
+                               log_odds_miss=log_odds_miss,
+                               max_range_m=max(float(s.range_max) for s, _ in scans))
     robot = dataclasses.replace(RobotProfile(), lidar_mount=MountPose())
-    x0, y0, _ = scans[0][1]
-    mapper = LidarMapper(params, robot, center=(x0, y0))
+    mapper = LidarMapper(params, robot, center=tuple((lo + hi) / 2))
     held, used = [], 0
     start = time.perf_counter()
     for index, (scan, pose) in enumerate(scans):
@@ -114,14 +142,18 @@ def endpoint_hit_ratio(mapper, scans: list) -> tuple[float, int]:
 
 
 def write_png(mapper, path: str) -> tuple[int, int]:
-    """The occupancy picture (free white, occupied black, unknown grey) cropped to what was
-    seen, +y up; returns its size."""
+    """The occupancy picture as the reference maps draw it (occupied black, free white,
+    unknown grey) cropped to what was seen, +y up; returns its size."""
     import cv2
     import numpy as np
 
     from optctl.errors import UserError
 
-    image = mapper.grid.probability_image()
+    grid = mapper.grid
+    image = np.full(grid.shape, 128, dtype=np.uint8)
+    image[grid.logodds < grid.model.free_below] = 255
+    image[grid.occupied()] = 0
+    image = image[::-1]
     seen = np.nonzero(image != 128)
     if len(seen[0]):
         r0, r1 = seen[0].min(), seen[0].max() + 1
@@ -140,7 +172,10 @@ def main(args) -> int:
 
     if not args.resolution > 0:
         raise UserError(f"--resolution must be > 0, got {args.resolution}")
-    reader = FORMATS[getattr(args, "format", None) or "carmen"]
+    log_format = getattr(args, "format", None) or "auto"
+    if log_format == "auto":
+        log_format = EXTENSIONS.get(Path(args.log).suffix.lower(), "carmen")
+    reader = FORMATS[log_format]
     problems: list[str] = []
     start = time.perf_counter()
     scans = list(reader(args.log, args, problems))

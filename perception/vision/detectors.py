@@ -29,14 +29,15 @@ class DetectorSettings:
     """Thresholds of the detectors (OpenCV HSV: hue 0..179, saturation and value 0..255)."""
 
     orange_hue_max: int = 22
-    orange_hue_wrap_min: int = 170
-    orange_sat_min: int = 120
-    orange_val_min: int = 90
+    orange_hue_wrap_min: int = 165
+    orange_sat_min: int = 110
+    orange_val_min: int = 50
     min_object_area_frac: float = 2e-4
     stripe_gap_ratio: float = 1.5
     footprint_band_frac: float = 0.12
     line_work_width_px: int = 320
     line_background_px: int = 21
+    line_max_width_px: int = 15
     line_contrast_min: int = 12
     line_blue_contrast_min: int = 0
     line_sat_max: int = 110
@@ -56,7 +57,8 @@ class DetectedObject:
 
 def valid_mask(image: np.ndarray) -> np.ndarray:
     """Pixels that carry image content: not the black border an undistortion remap leaves."""
-    return image.max(axis=2) > 10
+    b, g, r = cv2.split(image)
+    return cv2.max(cv2.max(b, g), r) > 10
 
 
 def hsv_range_mask(hsv: np.ndarray, lo: tuple[int, int, int],
@@ -88,90 +90,117 @@ class _UnionFind:
         self.parent[self.find(a)] = self.find(b)
 
 
-def _stacked(a, b, gap_ratio: float) -> bool:
-    """Two blobs (x, y, w, h) one above the other, as bands of one striped object."""
-    ax, ay, aw, ah = a
-    bx, by, bw, bh = b
-    centre_offset = abs((ax + aw / 2) - (bx + bw / 2))
-    if centre_offset > 0.25 * max(aw, bw) or min(aw, bw) < 0.6 * max(aw, bw):
-        return False
-    gap = max(ay, by) - min(ay + ah, by + bh)
-    return gap <= gap_ratio * max(min(ah, bh), 0.25 * min(aw, bw))
+def _stacked(boxes: np.ndarray, gap_ratio: float) -> np.ndarray:
+    """Pairs of boxes (x, y, w, h) one above the other, as bands of one striped object:
+    centred on each other, of similar width, the gap no taller than the bands."""
+    x, y, w, h = (boxes[:, i, None].astype(np.float64) for i in range(4))
+    xt, yt, wt, ht = x.T, y.T, w.T, h.T
+    wide, narrow = np.maximum(w, wt), np.minimum(w, wt)
+    aligned = np.abs((x + w / 2) - (xt + wt / 2)) <= 0.25 * wide
+    gap = np.maximum(y, yt) - np.minimum(y + h, yt + ht)
+    close = gap <= gap_ratio * np.maximum(np.minimum(h, ht), 0.25 * narrow)
+    return aligned & (narrow >= 0.6 * wide) & close
 
 
-def _contained(a, b) -> bool:
-    """Box ``a`` lies mostly (> 60 % of its area) inside box ``b`` (a band cut by a stake)."""
-    ax, ay, aw, ah = a
-    bx, by, bw, bh = b
-    ix = min(ax + aw, bx + bw) - max(ax, bx)
-    iy = min(ay + ah, by + bh) - max(ay, by)
-    return ix > 0 and iy > 0 and ix * iy > 0.6 * aw * ah
+def _contained(boxes: np.ndarray) -> np.ndarray:
+    """``[a, b]``: box a lies mostly (> 60 % of its area) inside box b (a band cut by a
+    stake in front of the barrel)."""
+    x, y, w, h = (boxes[:, i, None].astype(np.float64) for i in range(4))
+    ix = np.minimum(x + w, (x + w).T) - np.maximum(x, x.T)
+    iy = np.minimum(y + h, (y + h).T) - np.maximum(y, y.T)
+    inside = (ix > 0) & (iy > 0) & (ix * iy > 0.6 * w * h)
+    np.fill_diagonal(inside, False)
+    return inside
 
 
-def objects_from_mask(mask: np.ndarray, s: DetectorSettings,
-                      merge_stripes: bool = True) -> tuple[list[DetectedObject], np.ndarray]:
-    """Objects of a binary mask (stripe-merged) and the label image (0 = none, k = object k)."""
+def objects_from_mask(mask: np.ndarray, s: DetectorSettings, merge_stripes: bool = True,
+                      ground: np.ndarray | None = None
+                      ) -> tuple[list[DetectedObject], np.ndarray]:
+    """Objects of a binary mask and the label image (0 = none, k = object k).
+
+    ``ground`` marks pixels that may be the ground an object stands on (see
+    :func:`_footprint`); by default anything outside ``mask``.
+
+    With ``merge_stripes`` a blob is first cut where two objects, one behind the other,
+    touch in the image (:func:`_split_columns`); the pieces are then joined into objects
+    across white stripes (:func:`_stacked`) and stakes in front (:func:`_contained`).
+    Piece 0 is the background, never joined.
+    """
     m = mask.astype(np.uint8)
     m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    ground = ~mask if ground is None else ground
     n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
     min_area = max(4, s.min_object_area_frac * mask.size)
-    blobs = [i for i in range(1, n) if stats[i, 4] >= min_area * 0.25]
-    boxes = {i: tuple(int(v) for v in stats[i, :4]) for i in blobs}
-    groups = _UnionFind(n)
-    if merge_stripes:
-        for j, a in enumerate(blobs):
-            for b in blobs[j + 1:]:
-                if _stacked(boxes[a], boxes[b], s.stripe_gap_ratio):
-                    groups.union(a, b)
-    members = _groups(blobs, groups)
-    if merge_stripes:  # pieces inside a larger object's box (cut by a stake) join it
-        changed = True
-        while changed:
-            changed = False
-            group_boxes = {k: _union_box([boxes[i] for i in v]) for k, v in members.items()}
-            for a in group_boxes:
-                for b in group_boxes:
-                    if a != b and _contained(group_boxes[a], group_boxes[b]):
-                        groups.union(a, b)
-                        changed = True
-                        break
-                if changed:
-                    break
-            members = _groups(blobs, groups)
+    piece_labels = np.zeros(mask.shape, dtype=np.int32)
+    boxes: list[tuple[int, int, int, int]] = [(0, 0, 0, 0)]  # piece 0 = background
+    areas = [0]
+    for i in range(1, n):
+        if stats[i, 4] < min_area * 0.25:
+            continue
+        x, y, w, h = (int(v) for v in stats[i, :4])
+        sub = labels[y:y + h, x:x + w] == i
+        for c0, c1 in _split_columns(sub) if merge_stripes else [(0, w)]:
+            part = sub[:, c0:c1]
+            rows = np.nonzero(part.any(axis=1))[0]
+            piece_labels[y:y + h, x + c0:x + c1][part] = len(boxes)
+            boxes.append((x + c0, y + int(rows[0]), c1 - c0, int(rows[-1] - rows[0]) + 1))
+            areas.append(int(part.sum()))
+    pieces = list(range(1, len(boxes)))
+    groups = _UnionFind(len(boxes))
+    if merge_stripes and pieces:
+        for a, b in zip(*np.nonzero(np.triu(_stacked(np.array(boxes), s.stripe_gap_ratio),
+                                            1)), strict=True):
+            if a and b:
+                groups.union(int(a), int(b))
+    members = _groups(pieces, groups)
+    while merge_stripes and len(members) > 1:  # pieces inside a larger object's box join it
+        keys = list(members)
+        inside = _contained(np.array([_union_box([boxes[i] for i in members[k]])
+                                      for k in keys]))
+        if not inside.any():
+            break
+        for a, b in zip(*np.nonzero(inside), strict=True):
+            groups.union(keys[a], keys[b])
+        members = _groups(pieces, groups)
     out_labels = np.zeros(mask.shape, dtype=np.int32)
     objects: list[DetectedObject] = []
     for parts in members.values():
-        area = int(sum(stats[i, 4] for i in parts))
+        area = sum(areas[i] for i in parts)
         if area < min_area:
             continue
         x0, y0, w, h = _union_box([boxes[i] for i in parts])
-        x1, y1 = x0 + w, y0 + h
-        sub = np.isin(labels[y0:y1, x0:x1], parts)
-        for c0, c1 in _split_columns(sub) if merge_stripes else [(0, x1 - x0)]:
-            piece = sub[:, c0:c1]
-            rows = np.nonzero(piece.any(axis=1))[0]
+        sub = np.isin(piece_labels[y0:y0 + h, x0:x0 + w], parts)
+        # a whole barrel's bottom is one arc: a step in it is a second barrel behind
+        for c0, c1 in _split_columns(sub, 1 / 6, 0.2) if merge_stripes else [(0, w)]:
+            part = sub[:, c0:c1]
+            rows = np.nonzero(part.any(axis=1))[0]
             top, bottom = int(rows[0]), int(rows[-1]) + 1
             objects.append(DetectedObject(
-                (x0 + c0, y0 + top, c1 - c0, bottom - top), int(piece.sum()),
-                _footprint(piece[top:bottom], x0 + c0, y0 + top, s.footprint_band_frac)))
-            out_labels[y0:y1, x0 + c0:x0 + c1][piece] = len(objects)
+                (x0 + c0, y0 + top, c1 - c0, bottom - top), int(part.sum()),
+                _footprint(part[top:bottom], x0 + c0, y0 + top, s.footprint_band_frac,
+                           ground)))
+            out_labels[y0:y0 + h, x0 + c0:x0 + c1][part] = len(objects)
     return objects, out_labels
 
 
-def _split_columns(sub: np.ndarray) -> list[tuple[int, int]]:
+def _split_columns(sub: np.ndarray, step_frac: float = 0.25,
+                   width_frac: float = 0.35) -> list[tuple[int, int]]:
     """Column ranges of objects standing one behind the other in one orange blob.
 
-    A barrel's bottom edge is a smooth arc; where the lowest pixel jumps by more than a
-    quarter of the blob's height between neighbouring columns, and both sides are wide
-    enough to be objects themselves, a farther object begins.
+    A barrel's band has a smooth bottom edge; where the lowest pixel jumps by more than
+    ``step_frac`` of the blob's height between neighbouring columns, and both sides are at
+    least ``width_frac`` of it wide (objects themselves), a farther object begins.
     """
     h, w = sub.shape
+    min_width = max(3, width_frac * h)
+    if w < 2 * min_width:
+        return [(0, w)]
     has = sub.any(axis=0)
     lowest = np.where(has, h - 1 - np.argmax(sub[::-1], axis=0), -1)
-    jumps = np.nonzero(np.abs(np.diff(lowest)) > max(3, h / 4))[0] + 1
+    jumps = np.nonzero(np.abs(np.diff(lowest)) > max(3, step_frac * h))[0] + 1
     cuts = [0]
     for j in jumps:
-        if j - cuts[-1] >= max(3, 0.35 * h) and w - j >= max(3, 0.35 * h):
+        if j - cuts[-1] >= min_width and w - j >= min_width:
             cuts.append(int(j))
     cuts.append(w)
     return [(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if has[a:b].any()]
@@ -192,15 +221,29 @@ def _union_box(boxes) -> tuple[int, int, int, int]:
     return x0, y0, x1 - x0, y1 - y0
 
 
-def _footprint(sub: np.ndarray, x0: int, y0: int, band_frac: float) -> np.ndarray:
-    """Lowest pixel of each column, kept where it lies in the object's bottom band."""
+def _footprint(sub: np.ndarray, x0: int, y0: int, band_frac: float,
+               ground: np.ndarray | None) -> np.ndarray:
+    """Lowest pixel of each column where the object stands on the ground.
+
+    A column counts when its lowest pixel lies in the object's bottom band and the pixel
+    two rows below it is ``ground`` (inside the image, neither the object's colour nor a
+    white stripe): a barrel whose foot is hidden by another object in front, cut off by
+    the image's edge, or seen only down to a white stripe gives no footprint there.
+    """
     h = sub.shape[0]
     has = sub.any(axis=0)
     lowest = h - 1 - np.argmax(sub[::-1], axis=0)
     bottom = lowest[has].max()
     keep = has & (lowest >= bottom - max(2.0, band_frac * h))
     cols = np.nonzero(keep)[0]
-    return np.column_stack([cols + x0, lowest[cols] + y0]).astype(np.int32)
+    u, v = cols + x0, lowest[cols] + y0
+    if ground is not None:
+        below = v + 2
+        inside = below < ground.shape[0]
+        ok = np.zeros(len(u), dtype=bool)
+        ok[inside] = ground[below[inside], u[inside]]
+        u, v = u[ok], v[ok]
+    return np.column_stack([u, v]).astype(np.int32)
 
 
 def detect_orange(image: np.ndarray, s: DetectorSettings | None = None,
@@ -208,7 +251,9 @@ def detect_orange(image: np.ndarray, s: DetectorSettings | None = None,
     """Orange objects (one per barrel) and their label image."""
     s = s or DetectorSettings()
     hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV) if hsv is None else hsv
-    return objects_from_mask(orange_mask(hsv, s), s, merge_stripes=True)
+    orange = orange_mask(hsv, s)
+    white = cv2.inRange(hsv, (0, 0, 120), (179, 60, 255)) > 0
+    return objects_from_mask(orange, s, merge_stripes=True, ground=~(orange | white))
 
 
 def detect_color(image: np.ndarray, lo: tuple[int, int, int], hi: tuple[int, int, int],
@@ -219,12 +264,20 @@ def detect_color(image: np.ndarray, lo: tuple[int, int, int], hi: tuple[int, int
     return objects_from_mask(hsv_range_mask(hsv, lo, hi), s, merge_stripes=False)
 
 
+def _background(channel: np.ndarray, window_px: int) -> np.ndarray:
+    """Median over ``window_px``, computed at half resolution (it is smooth) and upsampled."""
+    h, w = channel.shape
+    half = cv2.resize(channel, (max(1, w // 2), max(1, h // 2)), interpolation=cv2.INTER_AREA)
+    return cv2.resize(cv2.medianBlur(half, max(3, (window_px // 2) | 1)), (w, h),
+                      interpolation=cv2.INTER_LINEAR)
+
+
 def detect_lines(image: np.ndarray, s: DetectorSettings | None = None,
-                 exclude: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+                 exclude: list[tuple[int, int, int, int]] = ()) -> tuple[np.ndarray, float]:
     """Mask of painted-line pixels at the working scale, and that scale (work / full).
 
-    ``exclude`` (full-resolution boolean) removes pixels known to be something else, such as
-    the boxes of detected barrels whose white stripes would otherwise read as paint.
+    ``exclude`` (full-resolution boxes x, y, w, h) removes pixels known to be something
+    else, such as detected barrels whose white stripes would otherwise read as paint.
     """
     s = s or DetectorSettings()
     height, width = image.shape[:2]
@@ -233,12 +286,12 @@ def detect_lines(image: np.ndarray, s: DetectorSettings | None = None,
                                                   interpolation=cv2.INTER_AREA)
     valid = valid_mask(small).astype(np.uint8)
     valid_core = cv2.erode(valid, np.ones((5, 5), np.uint8)) > 0
-    b, g, r = (small[..., i].astype(np.int16) for i in range(3))
-    white = np.minimum(np.minimum(b, g), r)
-    blue = np.clip(b - ((g + r) >> 1) + 128, 0, 255).astype(np.uint8)
-    k = s.line_background_px | 1
-    contrast = white - cv2.medianBlur(white.astype(np.uint8), k)
-    blue_contrast = blue.astype(np.int16) - cv2.medianBlur(blue, k)
+    b, g, r = cv2.split(small)
+    white = cv2.min(cv2.min(b, g), r)
+    blue = cv2.addWeighted(b, 1.0, cv2.addWeighted(g, 0.5, r, 0.5, 0.0), -1.0, 128.0)
+    k_line = s.line_max_width_px | 1
+    contrast = cv2.subtract(white, _background(white, s.line_background_px))
+    blue_contrast = cv2.subtract(blue, _background(blue, s.line_background_px))
     hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
     # grass: green to yellow, or the grey it turns under an overcast white balance
     grass = (cv2.inRange(hsv, (8, 25, 0), (95, 255, 255))
@@ -246,16 +299,18 @@ def detect_lines(image: np.ndarray, s: DetectorSettings | None = None,
     win = max(3, int(s.grass_window_frac * small.shape[1]) | 1)
     grass_frac = cv2.blur(grass, (win, win)) / np.maximum(
         cv2.blur(valid.astype(np.float32), (win, win)), 1e-3)
-    # sky seen through a tree line is bright and neutral too: not where it fills the window
-    sky = cv2.inRange(hsv, (0, 0, 200), (179, 50, 255)).astype(np.float32) / 255.0
-    sky_frac = cv2.blur(sky, (win, win))
-    mask = ((contrast > s.line_contrast_min) & (sky_frac < 0.25) & (blue_contrast > s.line_blue_contrast_min)
+    # sky, white barrels and walls are bright and neutral too, but wider than any line:
+    # what survives an opening by a square of the widest line is not paint
+    neutral = ((blue >= 123) & (white >= 120)).astype(np.uint8)
+    square = np.ones((k_line, k_line), np.uint8)
+    wide = cv2.dilate(cv2.morphologyEx(neutral, cv2.MORPH_OPEN, square), square) > 0
+    mask = ((contrast > s.line_contrast_min) & (blue_contrast > s.line_blue_contrast_min)
             & (hsv[..., 1] < s.line_sat_max) & (grass_frac > s.grass_fraction_min)
-            & valid_core)
-    if exclude is not None:
-        ex = cv2.resize(exclude.astype(np.uint8), (small.shape[1], small.shape[0]),
-                        interpolation=cv2.INTER_NEAREST)
-        mask &= ex == 0
+            & valid_core & ~wide)
+    for x, y, w, h in exclude:  # grown by 15 %, at the working scale
+        mx, my = 0.15 * w + 1, 0.15 * h + 1
+        mask[max(0, int((y - my) * scale)):int((y + h + my) * scale) + 1,
+             max(0, int((x - mx) * scale)):int((x + w + mx) * scale) + 1] = False
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8),
                                                            connectivity=8)
     length = np.hypot(stats[:, 2], stats[:, 3])
@@ -268,16 +323,6 @@ def line_pixels(mask: np.ndarray, scale: float) -> np.ndarray:
     """Full-resolution (u, v) pixel centres of a working-scale line mask, (N, 2) float."""
     v, u = np.nonzero(mask)
     return np.column_stack([(u + 0.5) / scale - 0.5, (v + 0.5) / scale - 0.5])
-
-
-def object_exclusion(shape: tuple[int, int], objects: list[DetectedObject],
-                     margin_frac: float = 0.15) -> np.ndarray:
-    """Boolean mask covering the (slightly grown) boxes of ``objects``."""
-    out = np.zeros(shape[:2], dtype=np.uint8)
-    for x, y, w, h in (o.box for o in objects):
-        mx, my = int(margin_frac * w) + 1, int(margin_frac * h) + 1
-        out[max(0, y - my):y + h + my, max(0, x - mx):x + w + mx] = 1
-    return out > 0
 
 
 @dataclass(frozen=True)
@@ -307,8 +352,7 @@ def detect_all(image: np.ndarray, s: DetectorSettings | None = None, orange: boo
     objects, labels = detect_orange(image, s, hsv) if orange else ([], None)
     colour_objects = detect_color(image, colour[0], colour[1], s, hsv)[0] if colour else []
     if lines:
-        exclude = object_exclusion(image.shape, objects + colour_objects)
-        line_mask, scale = detect_lines(image, s, exclude)
+        line_mask, scale = detect_lines(image, s, [o.box for o in objects + colour_objects])
     else:
         line_mask, scale = np.zeros((1, 1), bool), 1.0
     if labels is None:

@@ -32,7 +32,13 @@ from optctl.params import CameraParams, RobotProfile, VisionMapperParams
 from perception.grid import LogOddsModel
 from perception.mapper_base import GridMapperNode, build_grid
 from perception.vision.camera_model import CameraModel, Intrinsics, intrinsics_for
-from perception.vision.detectors import Detections, DetectorSettings, detect_all, line_pixels
+from perception.vision.detectors import (
+    Detections,
+    DetectorSettings,
+    detect_all,
+    line_pixels,
+    valid_mask,
+)
 
 
 def detector_settings(params: VisionMapperParams) -> DetectorSettings:
@@ -70,6 +76,7 @@ class VisionMapper:
             else None
         self.table = self.camera.ground_table(params.max_range_m)
         self.view_points, self.view_pixels = self._view_lattice()
+        self._box_corners = self._lattice_box()
         self.grid, self.cspace = build_grid(params.grid, vision_model(params), robot, center)
         self.frames = 0
         self.last_detections: Detections | None = None
@@ -99,6 +106,14 @@ class VisionMapper:
         # keep points whose pixel really looks at the ground (not past the horizon)
         seen = finite.ravel()[pixel]
         return lattice[inside][seen, :2], pixel[seen]
+
+    def _lattice_box(self) -> np.ndarray:
+        """Corners (4, 2) of a base_link box holding every ground point of the table."""
+        pts = self.table[np.isfinite(self.table[..., 0])]
+        if not len(pts):
+            return np.zeros((4, 2))
+        (x0, y0), (x1, y1) = pts.min(axis=0) - 0.1, pts.max(axis=0) + 0.1
+        return np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)], dtype=np.float64)
 
     # -- one frame ------------------------------------------------------------------------
     def detect(self, frame: np.ndarray) -> Detections:
@@ -135,19 +150,20 @@ class VisionMapper:
         # ground hidden behind a detected object, or under the black border of an
         # undistorted frame, was not seen
         visible = (det.labels.ravel()[self.view_pixels] == 0) & (
-            frame.reshape(-1, 3)[self.view_pixels].max(axis=1) > 10)
+            valid_mask(frame).ravel()[self.view_pixels])
         seen = _to_world(self.view_points[visible], pose)
         self.last_detections, self.last_points = det, hits
         self.frames += 1
         if not len(seen) and not len(hits):
             return None
-        self._accumulate(seen, hits)
+        self._accumulate(seen, hits, pose)
         return None
 
-    def _accumulate(self, seen: np.ndarray, hits: np.ndarray) -> None:
+    def _accumulate(self, seen: np.ndarray, hits: np.ndarray, pose) -> None:
         p, g = self.params, self.grid
-        both = np.vstack([seen, hits])
-        lo, hi = both.min(axis=0), both.max(axis=0)
+        # every hit and seen point lies in the lattice's box: its corners bound the window
+        corners = _to_world(self._box_corners, pose)
+        lo, hi = corners.min(axis=0), corners.max(axis=0)
         g.ensure_contains(lo[0], lo[1], hi[0], hi[1], p.grid.growth_margin_m)
         sigma = p.lowpass_sigma_m / g.resolution_m
         pad = int(math.ceil(3 * sigma)) + 1

@@ -134,7 +134,7 @@ class NmeaDecoder:
 
     def decode_line(self, raw: bytes) -> NmeaFix | None:
         counters = self.counters
-        raw = raw.rstrip(b"\r")
+        raw = raw.rstrip(b"\r\t ")
         if len(raw) > MAX_LINE_BYTES:
             counters.garbage_bytes += len(raw)
             counters.overlong_lines += 1

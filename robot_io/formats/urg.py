@@ -152,12 +152,11 @@ def encoder_poses(log: UrgLog, half_axle_m: float = HALF_AXLE_M) -> np.ndarray:
     return np.column_stack((x, y, psi))
 
 
-def scans_with_poses(path: str | Path) -> Iterator[tuple[LaserScan, tuple[float, float, float]]]:
+def scans_with_poses(log: UrgLog) -> Iterator[tuple[LaserScan, tuple[float, float, float]]]:
     """(scan, laser pose in the odometry frame) per record, poses from the encoders.
 
     The pose is the laser's, 145 mm ahead of the axle, so a mapper needs no mount offset.
     """
-    log = read_urg(path)
     poses = encoder_poses(log)
     t0 = log.stamps_s[0]
     for i in range(len(log)):

@@ -400,3 +400,49 @@ def rasterize_kernel(out, ox, oy, res, quads, circles, grid, gox, goy, gres):
             for row in range(r0, r1 + 1):
                 for col in range(c0, c1 + 1):
                     out[row, col] = 100
+
+
+# --------------------------------------------------------------------------- motion sweep
+
+
+@njit(cache=True)
+def _arc(x, y, psi, speed, spin, dt):
+    """Same formula as :func:`robot_io.sim.robot.arc_pose`."""
+    dpsi = spin * dt
+    if abs(dpsi) < 1e-9:
+        mid = psi + 0.5 * dpsi
+        return x + speed * dt * math.cos(mid), y + speed * dt * math.sin(mid), psi + dpsi
+    r = speed / spin
+    return (x + r * (math.sin(psi + dpsi) - math.sin(psi)),
+            y - r * (math.cos(psi + dpsi) - math.cos(psi)), psi + dpsi)
+
+
+@njit(cache=True)
+def _placed(footprint, x, y, psi, out):
+    c, s = math.cos(psi), math.sin(psi)
+    for i in range(footprint.shape[0]):
+        out[i, 0] = x + c * footprint[i, 0] - s * footprint[i, 1]
+        out[i, 1] = y + s * footprint[i, 0] + c * footprint[i, 1]
+    return out
+
+
+@njit(cache=True)
+def free_fraction_kernel(footprint, x, y, psi, speed, spin, dt, quads, circles, grid, gox,
+                         goy, res, iterations):
+    """Largest fraction f of a constant (speed, spin) step whose end pose is free: 1.0 when
+    the step's end is free, else bisected to 2**-iterations (0.0: blocked at once)."""
+    poly = np.empty_like(footprint)
+    ex, ey, epsi = _arc(x, y, psi, speed, spin, dt)
+    if not collides_kernel(_placed(footprint, ex, ey, epsi, poly), quads, circles, grid,
+                           gox, goy, res):
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        ex, ey, epsi = _arc(x, y, psi, speed, spin, mid * dt)
+        if collides_kernel(_placed(footprint, ex, ey, epsi, poly), quads, circles, grid,
+                           gox, goy, res):
+            hi = mid
+        else:
+            lo = mid
+    return lo

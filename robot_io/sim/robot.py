@@ -14,14 +14,14 @@ passes through), counts contacts and publishes ``sim/ground_truth``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from optctl.messages import GroundTruth, VelocityCommand
 from optctl.node import Node
 from optctl.params import RobotProfile, SimParams
-from robot_io.sim.world import World, footprint_polygon
+from robot_io.sim.world import World
 
 DEADMAN_S = 0.25  # a command older than this stops the wheels (a lost link must not run on)
 
@@ -58,9 +58,10 @@ class DiffDriveModel:
     """Differential-drive kinematics with actuator lag, acceleration limits and slip noise.
 
     ``lag_s`` is the wheels' first-order time constant (0: none); ``wheel_accel_mps2`` is
-    each wheel's acceleration limit, by default the profile's linear limit plus the wheel
-    acceleration its spin-acceleration limit needs (``max_spin_accel * track / 2``), so
-    anything the profile allows the plant can do (``math.inf``: no limit).
+    each wheel's acceleration limit, by default the larger of the profile's acceleration
+    and deceleration limits plus the wheel acceleration its spin-acceleration limit needs
+    (``max_spin_accel * track / 2``), so anything the profile allows the plant can do
+    (``math.inf``: no limit). Non-finite commands or a negative ``dt`` raise ValueError.
     ``wheel_noise`` is the relative 1-sigma noise of the true wheel speeds (0: exact).
     """
 
@@ -105,6 +106,9 @@ class DiffDriveModel:
 
     def propose(self, dt: float, speed_cmd: float, spin_cmd: float) -> DiffDriveState:
         """The state after ``dt`` under a command, without committing it (draws noise)."""
+        if not (dt >= 0 and math.isfinite(dt) and math.isfinite(speed_cmd)
+                and math.isfinite(spin_cmd)):
+            raise ValueError(f"bad step: dt={dt}, speed={speed_cmd}, spin={spin_cmd}")
         s = self.state
         left_cmd, right_cmd = self.wheel_commands(speed_cmd, spin_cmd)
         left = self._wheel(s.left_speed_mps, left_cmd, dt)
@@ -191,35 +195,24 @@ class SimRobot(Node):
         self.truth.publish(GroundTruth(stamp=now, x=s.x, y=s.y, psi=s.psi, speed=s.speed,
                                        spin=s.spin, collided=self.in_contact))
 
-    def _touches(self, state: DiffDriveState, now: float) -> bool:
-        return self.world.collides(footprint_polygon(self.footprint, state.x, state.y,
-                                                     state.psi), now)
-
     def _advance(self, now: float, dt: float, speed_cmd: float, spin_cmd: float) -> None:
         model = self.model
         start = model.state
         proposed = model.propose(dt, speed_cmd, spin_cmd)
-        if not self._touches(proposed, now):
+        speed, spin = model.last_motion
+        fraction = self.world.free_fraction(self.footprint, start.x, start.y, start.psi,
+                                            speed, spin, dt, now)
+        if fraction == 1.0:
             model.commit(proposed, dt)
             self.in_contact = False
             return
         if not self.in_contact:
             self.collisions += 1
         self.in_contact = True
-        # bisect the fraction of the step's arc that stays free
-        speed, spin = model.last_motion
-        lo, hi = 0.0, 1.0
-        for _ in range(12):
-            mid = 0.5 * (lo + hi)
-            x, y, psi = arc_pose(start.x, start.y, start.psi, speed, spin, mid * dt)
-            if self._touches(replace(start, x=x, y=y, psi=psi), now):
-                hi = mid
-            else:
-                lo = mid
-        x, y, psi = arc_pose(start.x, start.y, start.psi, speed, spin, lo * dt)
+        x, y, psi = arc_pose(start.x, start.y, start.psi, speed, spin, fraction * dt)
         model.commit(DiffDriveState(
             x=x, y=y, psi=math.remainder(psi, 2 * math.pi),
             left_distance_m=start.left_distance_m
-            + lo * (proposed.left_distance_m - start.left_distance_m),
+            + fraction * (proposed.left_distance_m - start.left_distance_m),
             right_distance_m=start.right_distance_m
-            + lo * (proposed.right_distance_m - start.right_distance_m)), dt)
+            + fraction * (proposed.right_distance_m - start.right_distance_m)), dt)

@@ -162,7 +162,7 @@ class SimGps(Node):
                                         p.datum_latitude_deg, p.datum_longitude_deg)
         self.out.publish(GpsFix(stamp=now, latitude_deg=float(lat), longitude_deg=float(lon),
                                 altitude_m=float(alt), status=FixStatus.FIX,
-                                hdop=max(0.5, p.noise_m), satellites=self.SATELLITES,
+                                hdop=1.0, satellites=self.SATELLITES,
                                 position_variance_m2=p.noise_m ** 2 + p.bias_m ** 2))
 
 

@@ -224,6 +224,17 @@ class World:
         """``collides`` for a ``base_link`` footprint placed at (x, y, psi)."""
         return self.collides(footprint_polygon(footprint, x, y, psi), t)
 
+    def free_fraction(self, footprint, x: float, y: float, psi: float, speed: float,
+                      spin: float, dt: float, t: float = 0.0, iterations: int = 12) -> float:
+        """How much of a constant-(speed, spin) step of ``dt`` s along the exact arc a
+        ``base_link`` footprint can travel before it first touches the world: 1.0 if the
+        step's end pose is free, else the last free fraction found by bisection."""
+        quads, circles = self.shapes_at(t)
+        return float(rc.free_fraction_kernel(
+            np.ascontiguousarray(footprint, dtype=np.float64), float(x), float(y),
+            float(psi), float(speed), float(spin), float(dt), quads, circles, self.grid,
+            self.grid_origin[0], self.grid_origin[1], self.grid_resolution_m, iterations))
+
     def occupancy(self, resolution_m: float, t: float = 0.0,
                   stamp: float | None = None) -> CSpaceGrid:
         """The true occupancy over ``bounds``: 100 where a cell's interior meets a solid

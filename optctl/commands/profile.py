@@ -1,0 +1,161 @@
+"""``optctl profile PATH [--plot FILE] [--json]``: time-optimal speed profile of a path.
+
+PATH is a YAML segment list or a rosbag2 bag (its last ``/path_list`` message). Limits come
+from the configuration (``--config``). Prints the traversal time of our profile, of toppra
+alone and of the seed's simple ramp, where each limit is active, and how far the ramp breaks
+the lateral-acceleration, spin and wheel limits. The YAML format::
+
+    start: {x: 0.0, y: 0.0, psi: 0.0}          # optional, default the origin
+    segments:                                  # each may add max_speed, max_spin,
+      - {type: line, length: 3.0}              # max_accel, max_decel (else the robot's)
+      - {type: arc, radius: 1.5, angle: 1.57}  # angle > 0 turns left (radians)
+      - {type: spin, angle: -1.57}             # > 0 counter-clockwise
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from optctl.errors import FormatError, UserError
+
+LIMIT_KEYS = ("max_speed", "max_spin", "max_accel", "max_decel")
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("path", help="a YAML segment list or a rosbag2 bag with /path_list")
+    parser.add_argument("--config", help="a YAML configuration (robot limits)")
+    parser.add_argument("--plot", metavar="FILE", help="write speed and spin plots (PNG)")
+    parser.add_argument("--json", action="store_true", help="print figures as JSON last")
+
+
+def load_segments(path: str, robot):
+    """Segments from a YAML list or the last path list in a bag."""
+    p = Path(path)
+    if p.is_dir() or p.suffix in (".mcap", ".db3"):
+        from robot_io.recording import read_bag
+
+        last = None
+        for _, _, message in read_bag(p if p.is_dir() else p.parent, topics=["path_list"]):
+            last = message
+        if last is None or not last.segments:
+            raise UserError(f"{path}: no non-empty /path_list message in the bag")
+        return tuple(last.segments)
+    return _from_yaml(p, robot)
+
+
+def _from_yaml(path: Path, robot):
+    import yaml
+
+    from planning import segments as sg
+
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UserError(f"{path}: file not found") from None
+    except yaml.YAMLError as problem:
+        raise FormatError(f"not valid YAML: {problem}", str(path)) from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("segments"), list) \
+            or not doc["segments"]:
+        raise FormatError("expected a mapping with a non-empty 'segments' list", str(path))
+    start = doc.get("start") or {}
+    try:
+        x, y, psi = (float(start.get(k, 0.0)) for k in ("x", "y", "psi"))
+    except (TypeError, ValueError, AttributeError):
+        raise FormatError("start needs numbers x, y, psi", str(path)) from None
+    base = sg.SegmentLimits.from_profile(robot)
+    out = []
+    for i, item in enumerate(doc["segments"]):
+        where = f"segment {i}"
+        if not isinstance(item, dict) or item.get("type") not in ("line", "arc", "spin"):
+            raise FormatError(f"{where}: needs type line, arc or spin", str(path))
+        try:
+            lim = sg.SegmentLimits(*(float(item.get(k, getattr(base, k))) for k in LIMIT_KEYS))
+            kind = item["type"]
+            if kind == "line":
+                seg = sg.line(x, y, psi, float(item["length"]), lim)
+            elif kind == "arc":
+                radius, angle = float(item["radius"]), float(item["angle"])
+                if radius <= 0:
+                    raise ValueError("radius must be > 0")
+                seg = sg.arc(x, y, psi, (1 if angle >= 0 else -1) / radius,
+                             abs(angle) * radius, lim)
+            else:
+                seg = sg.spin(x, y, psi, float(item["angle"]), lim)
+        except KeyError as missing:
+            raise FormatError(f"{where}: missing key {missing}", str(path)) from None
+        except (TypeError, ValueError) as problem:
+            raise FormatError(f"{where}: {problem}", str(path)) from None
+        out.append(seg)
+        x, y, psi = sg.end_pose(seg)
+    return sg.validate(out)
+
+
+def main(args) -> int:
+    from optctl.output import emit, table
+    from optctl.params import load_config
+    from optctl.profile import Limits, limit_violations, plan, ramp_plan, toppra_time_s
+
+    robot = load_config(args.config).robot
+    segments = load_segments(args.path, robot)
+    limits = Limits.from_robot(robot)
+    ours = plan(segments, limits)
+    ramp = ramp_plan(segments, limits)
+    violations = limit_violations(segments, ramp, limits)
+    figures = {
+        "segments": len(segments),
+        "time_s": ours.time_s(),
+        "toppra_time_s": toppra_time_s(segments, limits),
+        "ramp_time_s": ramp.time_s(),
+        "limit_violations_ramp": {k: max(v - 1.0, 0.0) for k, v in violations.items()},
+    }
+    lines = [table({k: v for k, v in figures.items() if k != "limit_violations_ramp"},
+                   "speed profile")]
+    lines.append("simple ramp exceeds (fraction over the limit): " + ", ".join(
+        f"{k.removesuffix('_ratio')} {v:.3g}" for k, v in
+        figures["limit_violations_ramp"].items()))
+    lines.append("active limits (motion: from..to what):")
+    for k, m in enumerate(ours.motions):
+        unit = "rad" if m.is_spin else "m"
+        spans = ", ".join(f"{a:.2f}..{b:.2f} {name}" for a, b, name in m.phases())
+        lines.append(f"  {k} ({unit}, segments {m.first_segment}.."
+                     f"{m.first_segment + m.segment_count - 1}): {spans}")
+    if args.plot:
+        _plot(args.plot, ours, ramp)
+        lines.append(f"plot written to {args.plot}")
+    emit(figures, args.json, text="\n".join(lines))
+    return 0
+
+
+def _plot(path: str, ours, ramp) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, (ax_s, ax_t) = plt.subplots(2, 1, figsize=(10, 7))
+    offset, t0 = 0.0, 0.0
+    for m, r in zip(ours.motions, ramp.motions, strict=True):
+        s = np.linspace(0.0, m.length, max(2, int(m.length / 0.01)))
+        v, vr = m.speed_at(s), r.speed_at(s)
+        cap = m.cap[np.clip(np.searchsorted(m.knots, s, side="right") - 1, 0,
+                            m.segment_count - 1)]
+        label = "spin (rad/s)" if m.is_spin else "speed (m/s)"
+        ax_s.plot(offset + s, v, label=f"ours: {label}")
+        ax_s.plot(offset + s, vr, "--", label=f"simple ramp: {label}")
+        ax_s.plot(offset + s, cap, ":", label=f"limit: {label}")
+        dt = np.diff(s) * 2 / np.maximum(v[1:] + v[:-1], 1e-9)
+        t = t0 + np.concatenate([[0.0], np.cumsum(dt)])
+        ax_t.plot(t, v, label=label)
+        offset += m.length
+        t0 = float(t[-1])
+    ax_s.set_xlabel("path position (m; rad on spins)")
+    ax_t.set_xlabel("time (s)")
+    for ax in (ax_s, ax_t):
+        ax.set_ylabel("speed / spin")
+        handles, labels = ax.get_legend_handles_labels()
+        unique = dict(zip(labels, handles, strict=True))
+        ax.legend(unique.values(), unique.keys(), fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

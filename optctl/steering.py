@@ -1,0 +1,209 @@
+"""The steering node (``pose_actual`` + ``crawler_des_state`` + ``speed_nominal`` ->
+``cmd_vel``), with the MPC by default and Newman's law or pure pursuit by choice.
+
+It also reads ``path_list`` so the reference over the horizon sees curvature changes and
+spins coming (the crawler state alone only knows the present segment): the reference speed
+is ``speed_nominal`` extrapolated with its acceleration, the reference spin is the path's
+curvature times that speed along the way (the spin rate itself on spins).
+A pose with NaN/inf is counted and skipped; with no valid pose for ``pose_timeout_s`` the
+node commands a rate-limited stop.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from optctl.control_laws import (
+    Command,
+    Controller,
+    ControlLimits,
+    LinearLaw,
+    Pose,
+    PurePursuit,
+    Reference,
+    saturate,
+)
+from optctl.errors import UserError
+from optctl.messages import (
+    CrawlerState,
+    PathList,
+    PathSegment,
+    PoseEstimate,
+    SegType,
+    SpeedNominal,
+    Status,
+    VelocityCommand,
+)
+from optctl.node import Node
+from optctl.params import RobotProfile, SteeringParams
+from planning import segments as geometry
+
+
+class PathReference:
+    """Turns a crawler state and nominal speed into a :class:`Reference` on one path."""
+
+    def __init__(self, segments: Sequence[PathSegment]):
+        self.segments = tuple(segments)
+        lengths = np.array([s.length for s in self.segments])
+        self.starts = np.concatenate([[0.0], np.cumsum(lengths)])
+        self.kappa = np.array([s.curvature for s in self.segments])
+        self.is_spin = np.array([s.seg_type == SegType.SPIN_IN_PLACE for s in self.segments])
+
+    def build(self, state: CrawlerState, speed: float, accel: float, horizon: int,
+              dt_s: float, lookahead_m: float) -> Reference:
+        t = dt_s * np.arange(horizon)
+        v = np.maximum(speed + accel * t, 0.0)
+        if accel < 0:  # once stopped, it stays stopped
+            stop = np.flatnonzero(v == 0.0)
+            if stop.size:
+                v[stop[0]:] = 0.0
+        if state.done:
+            v[:] = 0.0
+        i = state.seg_index
+        on_spin = bool(self.is_spin[i])
+        travelled = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt_s)])
+        s = self.starts[i] + state.lseg_des + travelled
+        j = np.clip(np.searchsorted(self.starts, s, side="right") - 1, i, len(self.segments) - 1)
+        # a different kind of segment ahead (spin <-> travel) means rest there
+        changed = self.is_spin[j] != on_spin
+        if on_spin:
+            speeds = np.zeros(horizon)
+            spins = np.where(changed, 0.0, np.sign(self.kappa[i]) * v)
+        else:
+            speeds = np.where(changed, 0.0, v)
+            spins = np.where(self.is_spin[j], 0.0, self.kappa[j]) * speeds
+        carrot = None
+        if not on_spin:
+            carrot = self._carrot(i, state.lseg_des, lookahead_m)
+        return Reference(state.x_des, state.y_des, state.psi_des, speeds, spins, on_spin,
+                         carrot)
+
+    def _carrot(self, index: int, lseg: float, distance: float) -> tuple[float, float]:
+        """The path point ``distance`` ahead, without crossing a spin; past the end of the
+        run it goes on along the final heading, so the carrot never collapses onto us."""
+        segs = self.segments
+        left = distance
+        s = lseg
+        while True:
+            seg = segs[index]
+            if seg.length - s >= left:
+                x, y, _ = geometry.pose_at(seg, s + left)
+                return float(x), float(y)
+            left -= seg.length - s
+            if index + 1 >= len(segs) or segs[index + 1].seg_type == SegType.SPIN_IN_PLACE:
+                x, y, psi = geometry.end_pose(seg)
+                return x + left * math.cos(psi), y + left * math.sin(psi)
+            index += 1
+            s = 0.0
+
+
+def make_controller(params: SteeringParams, profile: RobotProfile) -> Controller:
+    """The controller ``params.controller`` names, with its limits and gains."""
+    limits = ControlLimits.from_robot(profile, 1.0 / params.rate_hz, params.reverse_speed_mps)
+    law = LinearLaw(limits, params.linear_length_m, params.following_gain, params.spin_gain,
+                    params.max_heading_correction_rad)
+    if params.controller == "linear":
+        return law
+    if params.controller == "pure_pursuit":
+        return PurePursuit(limits, params.following_gain)
+    from optctl.mpc import MpcController, MpcWeights
+
+    weights = MpcWeights(params.weight_following, params.weight_lateral,
+                         params.weight_heading, params.weight_terminal_factor,
+                         params.weight_speed, params.weight_spin, params.weight_speed_rate,
+                         params.weight_spin_rate)
+    return MpcController(limits, params.horizon_steps, params.horizon_dt_s,
+                         params.actuator_lag_s, weights, params.time_budget_ms / 1e3,
+                         params.max_iterations, law)
+
+
+class Steering(Node):
+    """The steering node at ``rate_hz``; publishes ``cmd_vel`` and ``steering/status``."""
+
+    def __init__(self, params: SteeringParams, profile: RobotProfile, *,
+                 pose_topic: str = "pose_actual", state_topic: str = "crawler_des_state",
+                 speed_topic: str = "speed_nominal", path_topic: str = "path_list",
+                 cmd_topic: str = "cmd_vel", status_topic: str = "steering/status",
+                 name: str = "steering", controller: Controller | None = None):
+        super().__init__(name, params.rate_hz)
+        self.params = params
+        self.profile = profile
+        self.pose_in = self.subscribe(pose_topic, depth=4)
+        self.state_in = self.subscribe(state_topic)
+        self.speed_in = self.subscribe(speed_topic)
+        self.path_in = self.subscribe(path_topic, depth=4)
+        self.cmd_out = self.advertise(cmd_topic)
+        self.status_out = self.advertise(status_topic)
+        self.controller = controller or make_controller(params, profile)
+        self.limits = ControlLimits.from_robot(profile, 1.0 / params.rate_hz,
+                                               params.reverse_speed_mps)
+        self.reference: PathReference | None = None
+        self.path_id = -1
+        self.pose: PoseEstimate | None = None
+        self.last = (0.0, 0.0)
+        self.last_command: Command | None = None
+        self.rejected = {"pose": 0, "path": 0, "empty_path": 0}
+        self.stale_stops = 0
+        self._steps = 0
+
+    def step(self, now: float) -> None:
+        for message in self.path_in.take():
+            self._new_path(message)
+        for pose in self.pose_in.take():
+            if pose.is_finite:
+                self.pose = pose
+            else:
+                self.rejected["pose"] += 1
+        state: CrawlerState | None = self.state_in.latest()
+        if self.reference is None or state is None or state.path_id != self.path_id:
+            return
+        fresh = self.pose is not None and now - self.pose.stamp <= self.params.pose_timeout_s
+        if not fresh:
+            self.stale_stops += 1
+            speed, spin = saturate(0.0, 0.0, self.last, self.limits)
+            command = Command(speed, spin, "stale_pose")
+        else:
+            nominal: SpeedNominal | None = self.speed_in.latest()
+            v, a = (nominal.speed, nominal.accel) if nominal is not None else (0.0, 0.0)
+            if not (math.isfinite(v) and math.isfinite(a)):
+                v, a = 0.0, 0.0
+            ref = self.reference.build(state, v, a, self.params.horizon_steps,
+                                       self.params.horizon_dt_s, self.params.lookahead_m)
+            p = self.pose
+            command = self.controller.command(Pose(p.x, p.y, p.psi, p.speed, p.spin), ref,
+                                              self.last)
+        self.last = (command.speed, command.spin)
+        self.last_command = command
+        self.cmd_out.publish(VelocityCommand(now, command.speed, command.spin))
+        self._steps += 1
+        if self._steps % self.params.status_every == 0:
+            self._publish_status(now)
+
+    def _new_path(self, message: PathList) -> None:
+        if not message.segments:
+            self.rejected["empty_path"] += 1
+            return
+        try:
+            segments = geometry.validate(message.segments)
+        except UserError:
+            self.rejected["path"] += 1
+            return
+        self.reference = PathReference(segments)
+        self.path_id = message.path_id
+        self.controller.reset()
+
+    @property
+    def fallbacks(self) -> dict[str, int]:
+        return dict(getattr(self.controller, "fallbacks", {}))
+
+    def _publish_status(self, now: float) -> None:
+        c = self.last_command
+        detail = f"{self.controller.name}: {c.source}, {c.solve_ms:.3f} ms" if c else ""
+        counters = tuple(sorted(self.rejected.items())) + tuple(
+            (f"fallback_{k}", v) for k, v in sorted(self.fallbacks.items())) + (
+            ("stale_stops", self.stale_stops),)
+        self.status_out.publish(Status(now, self.name, c.source if c else "idle", detail,
+                                       counters))

@@ -1,0 +1,275 @@
+"""PSO, the pose estimator: ``odom_raw`` + ``gps/fix`` -> ``pose_actual`` (50 Hz).
+
+``PoseEKF`` is an extended Kalman filter over (x, y, psi, speed, spin, gyro bias) in the
+``map`` frame, ENU about a datum (x east, y north). The process is constant velocity with
+white acceleration; wheel odometry and the gyro are *measurements* of speed and spin
+(speed from both wheels' travel, spin from their difference and from the gyro plus its
+bias), so the gyro bias is estimated whenever the wheels say the robot turns slower or
+faster than the gyro, stopped most of all. GPS fixes are converted from latitude/longitude
+to ENU about the datum (``robot_io.geodesy``; the datum is the configured one or else the
+first fix) and update the antenna's position (``RobotProfile.gps_mount``). A fix whose
+Mahalanobis distance exceeds ``gps_gate_chi2`` is rejected and counted; after
+``gate_reset_count`` rejections in a row the filter concludes that dead reckoning, not the
+GPS, has drifted, widens its position and heading covariance and takes the fix (which also
+recovers a wrong initial heading). Without GPS it is dead reckoning, its covariance growing
+as it should.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from optctl.messages import FixStatus, GpsFix, PoseEstimate, RawOdometry
+from optctl.node import Node
+from optctl.params import PoseEstimatorParams, RobotProfile
+from robot_io.geodesy import geodetic_to_enu
+
+X, Y, PSI, V, W, B = range(6)
+N = 6
+#: a fix this much older than the filter is applied now (typical receiver latency)
+GPS_MAX_LATENCY_S = 0.5
+#: heading doubt added when the gate gives way (see ``gate_reset_count``)
+RESET_PSI_SIGMA_RAD = 0.5
+#: prediction steps never longer than this (gaps are crossed in several steps)
+MAX_PREDICT_STEP_S = 0.05
+
+
+class PoseEKF:
+    """The filter without the bus; times are seconds on any one clock."""
+
+    def __init__(self, params: PoseEstimatorParams, robot: RobotProfile):
+        self.params = params
+        self.track_m = robot.track_width_m
+        self.gps_lever = (robot.gps_mount.x, robot.gps_mount.y)
+        self.t: float | None = None
+        p = params
+        self.x = np.array([p.initial_x_m, p.initial_y_m, p.initial_psi_rad, 0.0, 0.0, 0.0])
+        self.P = np.diag([p.initial_position_sigma_m ** 2, p.initial_position_sigma_m ** 2,
+                          p.initial_psi_sigma_rad ** 2, 0.1 ** 2, 0.1 ** 2, 0.01 ** 2])
+        self.accepted = 0
+        self.gated = 0
+        self.resets = 0
+        self._gated_in_row = 0
+        self.rejected: dict[str, int] = {}
+        self.last_innovation = (math.nan, math.nan)
+        self.last_mahalanobis2 = math.nan
+
+    def reject(self, reason: str) -> str:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        return reason
+
+    # -- process ----------------------------------------------------------------------------
+    @staticmethod
+    def _propagate(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray):
+        psi, v, w = x[PSI], x[V], x[W]
+        mid = psi + 0.5 * w * dt
+        c, s = math.cos(mid), math.sin(mid)
+        x = x.copy()
+        x[X] += v * c * dt
+        x[Y] += v * s * dt
+        x[PSI] = math.remainder(psi + w * dt, 2 * math.pi)
+        F = np.eye(N)
+        F[X, PSI] = -v * s * dt
+        F[X, V] = c * dt
+        F[X, W] = -0.5 * v * s * dt * dt
+        F[Y, PSI] = v * c * dt
+        F[Y, V] = s * dt
+        F[Y, W] = 0.5 * v * c * dt * dt
+        F[PSI, W] = dt
+        P = F @ P @ F.T
+        P[V, V] += q[0] * dt
+        P[W, W] += q[1] * dt
+        P[B, B] += q[2] * dt
+        return x, P
+
+    def _q(self) -> np.ndarray:
+        p = self.params
+        return np.array([p.accel_sigma_mps2 ** 2, p.spin_accel_sigma_radps3 ** 2,
+                         p.gyro_bias_walk_radps ** 2])
+
+    def predict(self, t: float) -> bool:
+        """Advance the state to ``t``; False (and nothing done) if ``t`` is in the past."""
+        if self.t is None:
+            self.t = t
+            return True
+        if not t >= self.t:
+            return False
+        q = self._q()
+        while t - self.t > 1e-12:
+            dt = min(MAX_PREDICT_STEP_S, t - self.t)
+            self.x, self.P = self._propagate(self.x, self.P, dt, q)
+            self.t += dt
+        self.t = t
+        return True
+
+    def _update(self, z: np.ndarray, h: np.ndarray, H: np.ndarray,
+                R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Innovation and its covariance."""
+        return z - h, H @ self.P @ H.T + R
+
+    def _apply(self, nu: np.ndarray, S: np.ndarray, H: np.ndarray, R: np.ndarray) -> None:
+        K = np.linalg.solve(S, H @ self.P).T
+        self.x = self.x + K @ nu
+        self.x[PSI] = math.remainder(self.x[PSI], 2 * math.pi)
+        IKH = np.eye(N) - K @ H
+        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric PSD
+        self.P = 0.5 * (self.P + self.P.T)
+
+    # -- measurements -----------------------------------------------------------------------
+    def update_odometry(self, t: float, speed: float, wheel_spin: float,
+                        gyro_z: float | None = None) -> str | None:
+        """Wheel speed (m/s), yaw rate from the wheels and, if any, the gyro (rad/s)."""
+        values = [t, speed, wheel_spin] + ([] if gyro_z is None else [gyro_z])
+        if not all(math.isfinite(v) for v in values):
+            return self.reject("bad_odometry")
+        if not self.predict(t):
+            return self.reject("odom_time_backwards")
+        p = self.params
+        rows = [V, W]
+        z = [speed, wheel_spin]
+        r = [p.wheel_speed_sigma_mps ** 2 / 2, p.wheel_spin_sigma_radps ** 2]
+        if gyro_z is not None:
+            rows.append(-1)
+            z.append(gyro_z)
+            r.append(p.gyro_sigma_radps ** 2)
+        H = np.zeros((len(rows), N))
+        for i, row in enumerate(rows):
+            if row == -1:
+                H[i, W] = 1.0
+                H[i, B] = 1.0
+            else:
+                H[i, row] = 1.0
+        R = np.diag(r)
+        nu, S = self._update(np.array(z), H @ self.x, H, R)
+        self._apply(nu, S, H, R)
+        return None
+
+    def update_position(self, t: float, east: float, north: float,
+                        variance_m2: float | None = None) -> str | None:
+        """A GPS position in the map frame; returns "gated" when the gate rejected it."""
+        if not all(math.isfinite(v) for v in (t, east, north)):
+            return self.reject("bad_fix")
+        if self.t is not None and t < self.t:
+            if t < self.t - GPS_MAX_LATENCY_S:
+                return self.reject("stale_fix")
+            t = self.t
+        self.predict(t)
+        p = self.params
+        var = max(p.gps_sigma_m ** 2, variance_m2 or 0.0)
+        gx, gy = self.gps_lever
+        c, s = math.cos(self.x[PSI]), math.sin(self.x[PSI])
+        h = np.array([self.x[X] + c * gx - s * gy, self.x[Y] + s * gx + c * gy])
+        H = np.zeros((2, N))
+        H[0, X] = H[1, Y] = 1.0
+        H[0, PSI] = -s * gx - c * gy
+        H[1, PSI] = c * gx - s * gy
+        R = np.eye(2) * var
+        nu, S = self._update(np.array([east, north]), h, H, R)
+        d2 = float(nu @ np.linalg.solve(S, nu))
+        self.last_innovation = (float(nu[0]), float(nu[1]))
+        self.last_mahalanobis2 = d2
+        if d2 > p.gps_gate_chi2:
+            self._gated_in_row += 1
+            if self._gated_in_row < p.gate_reset_count:
+                self.gated += 1
+                return "gated"
+            # dead reckoning drifted (or a long jump is the new truth): re-anchor on GPS,
+            # doubting the heading too, the usual reason dead reckoning runs away
+            self.resets += 1
+            self.P[:2, :2] += np.outer(nu, nu) + R
+            self.P[PSI, PSI] += RESET_PSI_SIGMA_RAD ** 2
+            nu, S = self._update(np.array([east, north]), h, H, R)
+        self._gated_in_row = 0
+        self._apply(nu, S, H, R)
+        self.accepted += 1
+        return None
+
+    def pose(self, t: float | None = None) -> PoseEstimate:
+        """The estimate, predicted to ``t`` without changing the filter."""
+        x, P = self.x, self.P
+        if t is not None and self.t is not None and t > self.t:
+            q = self._q()
+            now = self.t
+            while t - now > 1e-12:
+                dt = min(MAX_PREDICT_STEP_S, t - now)
+                x, P = self._propagate(x, P, dt, q)
+                now += dt
+        stamp = t if t is not None else (self.t or 0.0)
+        return PoseEstimate(stamp, float(x[X]), float(x[Y]), float(x[PSI]), float(x[V]),
+                            float(x[W]), P[:5, :5])
+
+    @property
+    def gyro_bias(self) -> float:
+        return float(self.x[B])
+
+
+class PoseEstimatorNode(Node):
+    """Seed node "PSO": fuses the cRIO's wheel odometry and gyro with GPS fixes."""
+
+    def __init__(self, params: PoseEstimatorParams, robot: RobotProfile, *,
+                 odom_topic: str = "odom_raw", gps_topic: str = "gps/fix",
+                 pose_topic: str = "pose_actual", name: str = "pose_estimator"):
+        super().__init__(name, rate_hz=params.rate_hz)
+        self.params = params
+        self.ekf = PoseEKF(params, robot)
+        self.odom_in = self.subscribe(odom_topic, depth=200)
+        self.gps_in = self.subscribe(gps_topic, depth=20)
+        self.pose_out = self.advertise(pose_topic)
+        self.datum: tuple[float, float] | None = None
+        if params.datum_latitude_deg is not None and params.datum_longitude_deg is not None:
+            self.datum = (params.datum_latitude_deg, params.datum_longitude_deg)
+        self._last_odom: RawOdometry | None = None
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        return self.ekf.rejected
+
+    def step(self, now: float) -> None:
+        events = [(m.stamp, 0, m) for m in self.odom_in.take()]
+        events += [(m.stamp, 1, m) for m in self.gps_in.take()]
+        events.sort(key=lambda e: (e[0] if math.isfinite(e[0]) else -math.inf, e[1]))
+        for _, kind, message in events:
+            if kind == 0:
+                self.on_odometry(message)
+            else:
+                self.on_fix(message)
+        if self.ekf.t is not None:
+            self.pose_out.publish(self.ekf.pose(max(now, self.ekf.t)))
+
+    def on_odometry(self, m: RawOdometry) -> None:
+        prev = self._last_odom
+        values = (m.stamp, m.left_distance_m, m.right_distance_m, m.left_speed_mps,
+                  m.right_speed_mps)
+        if not all(math.isfinite(v) for v in values):
+            self.ekf.reject("bad_odometry")
+            return
+        if prev is not None and m.stamp <= prev.stamp:
+            self.ekf.reject("odom_time_backwards")
+            return
+        dt = None if prev is None else m.stamp - prev.stamp
+        if dt is not None and dt <= self.params.max_odom_gap_s:
+            # mean speeds over the interval from cumulative travel: robust to drops
+            left = (m.left_distance_m - prev.left_distance_m) / dt
+            right = (m.right_distance_m - prev.right_distance_m) / dt
+        else:
+            left, right = m.left_speed_mps, m.right_speed_mps
+        self._last_odom = m
+        gyro = m.gyro_z if math.isfinite(m.gyro_z) else None
+        self.ekf.update_odometry(m.stamp, 0.5 * (left + right), (right - left) / self.ekf.track_m,
+                                 gyro)
+
+    def on_fix(self, fix: GpsFix) -> None:
+        if fix.status == FixStatus.NO_FIX:
+            self.ekf.reject("no_fix")
+            return
+        if not (math.isfinite(fix.latitude_deg) and math.isfinite(fix.longitude_deg)
+                and abs(fix.latitude_deg) <= 90 and abs(fix.longitude_deg) <= 180):
+            self.ekf.reject("bad_fix")
+            return
+        if self.datum is None:
+            self.datum = (fix.latitude_deg, fix.longitude_deg)
+        east, north, _ = geodetic_to_enu(fix.latitude_deg, fix.longitude_deg, *self.datum)
+        self.ekf.update_position(fix.stamp, float(east), float(north),
+                                 fix.position_variance_m2)

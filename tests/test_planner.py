@@ -1,0 +1,213 @@
+"""Planner: MovingAI vs. optimum, segment output, replanning, partial paths, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from optctl.bus import Bus
+from optctl.messages import CrawlerState, CSpaceGrid, Goal, PoseEstimate, PoseGoal, SegType
+from optctl.params import PlannerParams, RobotProfile
+from planning import segments as sg
+from planning.fitting import fit_segments
+from planning.planner import GridPlanner, PathPlanner
+
+PROFILE = RobotProfile()
+RES = 0.05
+
+
+def cspace(occupied: np.ndarray, stamp: float = 0.0) -> CSpaceGrid:
+    d = ndimage.distance_transform_edt(~occupied) * RES
+    r = PROFILE.inscribed_radius_m
+    cost = np.where(d <= r, 100, np.clip(99 * np.exp(-3 * (d - r)), 0, 99))
+    return CSpaceGrid(stamp, RES, 0.0, 0.0, cost.astype(np.int8))
+
+
+def room(n: int = 200) -> np.ndarray:
+    occ = np.zeros((n, n), dtype=bool)
+    occ[:, :2] = occ[:, -2:] = occ[:2, :] = occ[-2:, :] = True
+    return occ
+
+
+def test_movingai_subset_matches_optimum(shared_data):
+    from optctl.commands.plan import run
+    from robot_io.formats.movingai import read_map, read_scen, spread
+
+    root = shared_data / "movingai"
+    for name, limit in (("den312d", 60), ("random512-10-0", 25), ("maze512-1-0", 10)):
+        blocked = read_map(root / "maps" / f"{name}.map")
+        scen = spread(read_scen(root / "scen" / f"{name}.map.scen"), limit)
+        figures = run(blocked, scen)
+        assert figures["solved"] == figures["solvable"] == limit
+        assert figures["collisions"] == 0
+        assert figures["max_length_ratio"] <= 1.0 + 1e-4
+        assert figures["mean_length_ratio"] <= 1.0
+
+
+def test_fitting_arcs_spins_and_goal_heading():
+    lim = sg.SegmentLimits(1.0, 1.0, 0.5, 0.5)
+    pts = np.array([[0, 0], [4, 0], [4, 4], [4.2, 0.2]])  # a gentle then a very sharp corner
+    segs = fit_segments(pts, math.pi / 2, -math.pi / 4, lim, 0.5)
+    types = [s.seg_type for s in segs]
+    arcs = [s for s in segs if s.seg_type == SegType.ARC]
+    assert len(arcs) == 1 and abs(1 / arcs[0].curvature) >= 0.5 - 1e-12
+    # initial spin (heading pi/2 -> 0), the 175 deg corner as a spin, final spin to the goal
+    assert types[0] == SegType.SPIN_IN_PLACE and types.count(SegType.SPIN_IN_PLACE) == 3
+    end = sg.end_pose(segs[-1])
+    assert math.hypot(end[0] - 4.2, end[1] - 0.2) < 1e-9
+    assert abs(sg.wrap_angle(end[2] + math.pi / 4)) < 1e-9
+    sg.validate(segs)
+    # no room for the arc: the 0.5 m radius needs 0.5 m of each line at a right angle
+    tight = fit_segments(np.array([[0, 0], [0.3, 0], [0.3, 0.3]]), 0.0, None, lim, 0.5)
+    assert [s.seg_type for s in tight] == [SegType.LINE, SegType.SPIN_IN_PLACE, SegType.LINE]
+
+
+def test_planner_path_is_valid_and_meets_heading():
+    occ = room()
+    occ[40:160, 98:102] = True
+    grid = cspace(occ)
+    planner = GridPlanner(PlannerParams(), PROFILE)
+    result = planner.plan(grid, (1.5, 5.0, 0.0), [Goal(8.5, 5.0, math.pi / 2)])
+    assert result.state == "ok"
+    segs = sg.validate(result.segments)
+    assert math.isinf(planner.first_blocked_m(grid, segs))
+    end = sg.end_pose(segs[-1])
+    assert math.hypot(end[0] - 8.5, end[1] - 5.0) < 1e-6
+    assert abs(sg.wrap_angle(end[2] - math.pi / 2)) < 1e-6
+    for seg in segs:
+        if seg.seg_type == SegType.ARC:
+            assert 1 / abs(seg.curvature) >= PlannerParams().min_turn_radius_m - 1e-9
+    # any-angle: far shorter than a grid detour, at most 10 % over the straight-line bound
+    bound = math.hypot(5.0 - 1.5, 8.0 + 0.3 - 5.0) + math.hypot(8.5 - 5.0, 8.3 - 5.0)
+    assert sg.path_length_m(segs) <= 1.1 * bound
+
+
+def test_alternatives_pick_quickest_and_off_map_one_ignored():
+    grid = cspace(room())
+    planner = GridPlanner(PlannerParams(), PROFILE)
+    result = planner.plan(grid, (2.0, 2.0, 0.0), [Goal(50, 5), Goal(8, 8), Goal(3, 2)])
+    assert result.state == "ok" and result.goal == Goal(3, 2)
+
+
+def _node(params=PlannerParams()):
+    bus = Bus()
+    node = PathPlanner(params, PROFILE).bind(bus)
+    paths, statuses = [], []
+    bus.on("path_list", paths.append)
+    bus.on("planner/status", statuses.append)
+    return bus, node, paths, statuses
+
+
+def test_wall_across_the_path_triggers_a_valid_replan():
+    bus, node, paths, statuses = _node()
+    occ = room()
+    bus.publish("pose_actual", PoseEstimate(0.0, 1.5, 5.0, 0.0))
+    bus.publish("cspace/lidar", cspace(occ))
+    bus.publish("pose_goal", PoseGoal(0.0, 1, (Goal(8.5, 5.0),)))
+    node.step(0.0)
+    assert len(paths) == 1 and statuses[-1].state == "ok"
+    # the crawler is 1 m along at 0.6 m/s; then a wall appears across the straight path
+    first = paths[-1].segments
+    i, s = sg.nearest_location(first, 2.5, 5.0, 0.0)
+    x, y, psi = sg.pose_at(first[i], s)
+    bus.publish("crawler_des_state", CrawlerState(0.1, paths[-1].path_id, i, s, x, y, psi,
+                                                  0.0, first[i].seg_type, 0.6))
+    occ[40:160, 118:122] = True
+    walled = cspace(occ, 0.1)
+    bus.publish("cspace/lidar", walled)
+    node.step(0.1)
+    assert len(paths) == 2 and node.plans["blocked"] == 1
+    new = sg.from_path_list(paths[-1])
+    assert paths[-1].path_id == paths[0].path_id + 1
+    # starts at the desired pose (no jump), keeps the braking distance straight ahead
+    start = sg.start_pose(new[0])
+    assert math.hypot(start[0] - x, start[1] - y) < 1e-9
+    braking = 0.6 ** 2 / (2 * PROFILE.max_decel_mps2)
+    assert new[0].seg_type == SegType.LINE and new[0].length >= braking - 1e-9
+    # never crosses the wall: footprint-clear on the new map, and it goes round the wall
+    assert math.isinf(node.core.first_blocked_m(walled, new))
+    poses, _ = sg.sample_path(new, RES / 2)
+    assert poses[:, 1].max() > 8.0 or poses[:, 1].min() < 2.0
+    # a map update that leaves the path clear does not replan
+    bus.publish("cspace/lidar", cspace(occ, 0.2))
+    node.step(0.2)
+    assert len(paths) == 2
+
+
+def test_unreachable_goal_gives_partial_path_and_boundary_following():
+    bus, node, paths, statuses = _node()
+    occ = room()
+    occ[80:120, 150:154] = occ[80:84, 150:190] = occ[116:120, 150:190] = True
+    occ[80:120, 186:190] = True  # a closed box around the goal
+    grid = cspace(occ)
+    bus.publish("pose_actual", PoseEstimate(0.0, 1.5, 5.0, 0.0))
+    bus.publish("cspace/lidar", grid)
+    bus.publish("pose_goal", PoseGoal(0.0, 1, (Goal(8.5, 5.0),)))
+    node.step(0.0)
+    assert statuses[-1].state == "partial" and len(paths) == 1
+    segs = sg.from_path_list(paths[-1])
+    planner = node.core
+    assert math.isinf(planner.first_blocked_m(grid, segs))
+    # the path reaches the box wall (nearest reachable point) and then follows it
+    poses, _ = sg.sample_path(segs, RES / 2)
+    d_goal = np.hypot(poses[:, 0] - 8.5, poses[:, 1] - 5.0)
+    k = int(np.argmin(d_goal))
+    free_dist = ndimage.distance_transform_edt(grid.cells < 100) * RES
+    near = free_dist[(poses[k:, 1] / RES).astype(int), (poses[k:, 0] / RES).astype(int)]
+    assert d_goal[k] < 2.0 and k < len(poses) - 10
+    # the walk follows the box at the clearance where the footprint can spin (~0.5 m)
+    assert 0.4 < near.min() and near.max() < 0.65
+    travelled = np.sum(np.hypot(*np.diff(poses[k:, :2], axis=0).T))
+    assert travelled > 1.0
+    # a later map opens the box: the retry finds a full path
+    occ[86:114, 150:154] = False
+    bus.publish("cspace/lidar", cspace(occ, 1.0))
+    node.step(1.0)
+    assert statuses[-1].state == "ok" and node.plans["map"] == 1
+
+
+@pytest.mark.parametrize("goal, state", [
+    (Goal(50.0, 5.0), "goal_off_map"),
+    (Goal(5.0, 5.0), "goal_blocked"),
+    (Goal(math.nan, 5.0), "invalid_goal"),
+])
+def test_bad_goals_give_a_clear_status(goal, state):
+    bus, node, paths, statuses = _node()
+    occ = room()
+    occ[90:110, 90:110] = True
+    bus.publish("pose_actual", PoseEstimate(0.0, 1.5, 5.0, 0.0))
+    bus.publish("cspace/lidar", cspace(occ))
+    bus.publish("pose_goal", PoseGoal(0.0, 1, (goal,)))
+    node.step(0.0)
+    assert statuses[-1].state == state and not paths
+
+
+def test_goal_tolerance_moves_goal_and_says_so():
+    occ = room()
+    occ[90:110, 90:110] = True
+    planner = GridPlanner(PlannerParams(goal_tolerance_m=0.6), PROFILE)
+    result = planner.plan(cspace(occ), (1.5, 5.0, 0.0), [Goal(4.45, 5.0)])
+    assert result.state == "goal_moved" and "moved" in result.detail
+    end = sg.end_pose(result.segments[-1])
+    assert 0 < math.hypot(end[0] - 4.45, end[1] - 5.0) <= 0.6
+
+
+def test_empty_map_and_start_in_obstacle():
+    bus, node, paths, statuses = _node()
+    bus.publish("pose_actual", PoseEstimate(0.0, 5.0, 5.0, 0.0))
+    bus.publish("pose_goal", PoseGoal(0.0, 1, (Goal(8.0, 5.0),)))
+    node.step(0.0)
+    assert statuses[-1].state == "no_map"
+    occ = room()
+    occ[90:110, 90:110] = True  # the robot got pushed into this box
+    bus.publish("cspace/lidar", cspace(occ))
+    bus.publish("pose_goal", PoseGoal(0.1, 2, (Goal(8.0, 5.0),)))
+    node.step(0.1)
+    assert statuses[-1].state == "start_blocked" and not paths
+    # a NaN crawler state is refused and counted, nothing escapes
+    bus.publish("crawler_des_state", CrawlerState(0.2, 1, 0, math.nan, 0, 0, 0, 0, 1, 0))
+    node.step(0.2)
+    assert node.rejected["crawler_des_state"] == 1

@@ -1,0 +1,92 @@
+"""Speed profiler node: look-ahead in the fused maps, restarts, bad input."""
+
+import numpy as np
+import pytest
+
+from optctl.bus import Bus
+from optctl.crawler import PathCrawler
+from optctl.messages import CSpaceGrid, PathList
+from optctl.params import CrawlerParams, RobotProfile, SpeedProfilerParams
+from optctl.profile import Limits, plan
+from optctl.speed_profiler import SpeedProfiler
+from planning import segments as sg
+
+ROBOT = RobotProfile()
+LIM = sg.SegmentLimits(1.0, 1.2, 0.5, 0.5)
+
+
+def grid_with_box(x0, x1, y0=-0.3, y1=0.3, res=0.05):
+    cells = np.zeros((int(6 / res), int(30 / res)), dtype=np.int8)
+    xs = -5 + (np.arange(cells.shape[1]) + 0.5) * res
+    ys = -3 + (np.arange(cells.shape[0]) + 0.5) * res
+    cells[np.ix_((ys >= y0) & (ys <= y1), (xs >= x0) & (xs <= x1))] = 100
+    return CSpaceGrid(0.0, res, -5.0, -3.0, cells)
+
+
+def rig(segments, maps=("cspace/lidar",)):
+    bus = Bus()
+    crawler = PathCrawler(CrawlerParams(), ROBOT).bind(bus)
+    profiler = SpeedProfiler(SpeedProfilerParams(status_every=1), ROBOT,
+                             cspace_topics=maps).bind(bus)
+    speeds, status = [], []
+    bus.on("speed_nominal", speeds.append)
+    bus.on("speed_profiler/status", status.append)
+    bus.publish("path_list", PathList(0.0, 1, tuple(segments)))
+    return bus, crawler, profiler, speeds, status
+
+
+def run(crawler, profiler, t0, seconds):
+    for k in range(int(round(seconds * 50))):
+        now = t0 + 0.02 * k
+        crawler.step(now)
+        profiler.step(now)
+    return t0 + seconds
+
+
+def test_stops_margin_before_a_blocked_footprint_and_resumes_when_clear():
+    bus, crawler, profiler, speeds, status = rig([sg.line(0, 0, 0, 12.0, LIM)])
+    t = run(crawler, profiler, 0.0, 3.0)
+    bus.publish("cspace/lidar", grid_with_box(6.0, 6.2))
+    t = run(crawler, profiler, t, 10.0)
+    front = max(x for x, _ in ROBOT.footprint)
+    stop = crawler.core.lseg
+    assert speeds[-1].speed == 0.0 and speeds[-1].stop_reason == "obstacle"
+    # the footprint's front (at the desired pose) stays the margin clear of the box
+    margin = SpeedProfilerParams().obstacle_margin_m
+    assert 6.0 - (stop + front) == pytest.approx(margin, abs=0.06)
+    assert status[-1].state == "blocked"
+    bus.publish("cspace/lidar", grid_with_box(-100, -99))
+    run(crawler, profiler, t, 12.0)
+    assert crawler.core.done and speeds[-1].speed == 0.0
+
+
+def test_new_path_restarts_from_current_speed():
+    bus, crawler, profiler, speeds, _ = rig([sg.line(0, 0, 0, 10.0, LIM)])
+    t = run(crawler, profiler, 0.0, 3.0)
+    before = speeds[-1].speed
+    bus.publish("path_list", PathList(t, 2, (sg.line(0, 0.02, 0, 20.0, LIM),)))
+    run(crawler, profiler, t, 0.04)
+    assert before > 0.5
+    assert abs(speeds[-1].speed - before) < 0.05  # continuous, no restart from rest
+    assert speeds[-1].path_id == 2
+
+
+def test_bad_paths_are_counted_and_ignored():
+    bus, crawler, profiler, speeds, _ = rig([sg.line(0, 0, 0, 2.0, LIM)])
+    bus.publish("path_list", PathList(0.0, 7, ()))
+    broken = (sg.line(0, 0, 0, 1.0, LIM), sg.line(5, 5, 0, 1.0, LIM))
+    bus.publish("path_list", PathList(0.0, 8, broken))
+    run(crawler, profiler, 0.0, 0.1)
+    assert profiler.rejected["empty_path"] == 1 and profiler.rejected["path"] == 1
+    assert profiler.path_id == 1 and speeds[-1].speed > 0
+
+
+def test_zero_length_segments_and_spins_in_the_profile():
+    limits = Limits.from_robot(ROBOT)
+    a = sg.line(0, 0, 0, 2.0, LIM)
+    path = (a, sg.line(*sg.end_pose(a), 0.0, LIM), sg.spin(*sg.end_pose(a), 1.0, LIM),
+            sg.line(*sg.end_pose(a), 1.0, LIM))
+    p = plan(path, limits)
+    assert [m.is_spin for m in p.motions] == [False, True, False]
+    assert p.motions[0].knot_speed[-1] == 0.0  # rest before the spin
+    assert np.isfinite(p.time_s())
