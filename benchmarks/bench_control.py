@@ -121,7 +121,8 @@ class ClosedLoop:
         self.profiler = SpeedProfiler(config.speed_profiler, self.robot,
                                       cspace_topics=(MAP_TOPIC,)).bind(self.bus)
         self.steering = Steering(replace(config.steering, controller=controller),
-                                 self.robot).bind(self.bus)
+                                 self.robot, profile_fraction=config.speed_profiler
+                                 .authority_fraction).bind(self.bus)
         self.rng = np.random.default_rng(seed)
         self.model = DiffDriveModel(self.robot, lag_s=0.1, wheel_noise=wheel_noise,
                                     rng=np.random.default_rng(seed + 1000))
@@ -130,7 +131,8 @@ class ClosedLoop:
         self.model.reset(x, y, psi)
         self.noise = (pose_noise_m, heading_noise_rad)
         self.now = 0.0
-        self.step_ms: list[float] = []
+        self.step_ms: list[float] = []  # wall time of each controller step
+        self.step_cpu_ms: list[float] = []  # its CPU time (what other processes cannot add)
         self.commands: list[tuple[float, float]] = []
         self.nominal: list[tuple[float, float, int, float]] = []
         self.bus.on("cmd_vel", lambda c: self.commands.append((c.speed, c.spin)))
@@ -157,7 +159,9 @@ class ClosedLoop:
         self.now += DT
 
     def lateral_error(self, state_index: int) -> float | None:
-        """Distance from the true pose to the path near the crawler (None on spins)."""
+        """Cross-track error: the true pose's offset across the path at its nearest point
+        near the crawler (None on spins). Past a stop (a spin's pivot, the end) the overshoot
+        along the path is following error, not lateral."""
         s = self.model.state
         lo, hi = max(state_index - 1, 0), min(state_index + 2, len(self.segments))
         window = self.segments[lo:hi]
@@ -165,8 +169,8 @@ class ClosedLoop:
         seg = window[j]
         if seg.seg_type == SegType.SPIN_IN_PLACE:
             return None
-        x, y, _ = geometry.pose_at(seg, t)
-        return math.hypot(float(x) - s.x, float(y) - s.y)
+        x, y, psi = (float(v) for v in geometry.pose_at(seg, t))
+        return abs(-math.sin(psi) * (s.x - x) + math.cos(psi) * (s.y - y))
 
     def limit_ratios(self) -> dict[str, float]:
         """Worst value / limit of commands (speed, spin, wheel, accel) and of the profile
@@ -230,9 +234,10 @@ class ClosedLoop:
         original = controller.command
 
         def timed(pose, ref, last):
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.thread_time()
             out = original(pose, ref, last)
             self.step_ms.append((time.perf_counter() - start) * 1e3)
+            self.step_cpu_ms.append((time.thread_time() - cpu) * 1e3)
             if every and len(self.step_ms) % every == 0 and out.source == controller.name:
                 peer(controller)
             return out
@@ -401,7 +406,7 @@ def main(argv=None) -> dict:
     figures["ruckig_step_us"] = ruckig_figure(config)
     rms = {}
     worst_lateral, final_pos, final_psi, ratios = 0.0, 0.0, 0.0, {}
-    mpc_ms, cvx_ms, cvx_diff, fallbacks = [], [], [], {}
+    mpc_ms, mpc_cpu_ms, cvx_ms, cvx_diff, fallbacks = [], [], [], [], {}
 
     def peer(mpc):
         ms, diff = cvxpy_step_ms(mpc)
@@ -418,6 +423,7 @@ def main(argv=None) -> dict:
             errors.append(result.lateral_m)
             if controller == "mpc":
                 mpc_ms += loop.step_ms
+                mpc_cpu_ms += loop.step_cpu_ms
                 worst_lateral = max(worst_lateral, float(result.lateral_m.max()))
                 final_pos = max(final_pos, result.final_position_m)
                 final_psi = max(final_psi, result.final_heading_rad)
@@ -428,6 +434,8 @@ def main(argv=None) -> dict:
         rms[controller] = float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
     figures["mpc_median_ms"] = float(np.median(mpc_ms))
     figures["mpc_p99_ms"] = float(np.percentile(mpc_ms, 99))
+    figures["mpc_median_cpu_ms"] = float(np.median(mpc_cpu_ms))
+    figures["mpc_p99_cpu_ms"] = float(np.percentile(mpc_cpu_ms, 99))
     figures["cvxpy_median_ms"] = float(np.median(cvx_ms))
     figures["speedup_vs_cvxpy"] = figures["cvxpy_median_ms"] / figures["mpc_median_ms"]
     figures["cvxpy_max_input_diff"] = float(max(cvx_diff))

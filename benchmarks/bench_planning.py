@@ -10,6 +10,7 @@ the node's replan (block check of the old path + search + fitting + footprint ch
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
 
@@ -95,7 +96,9 @@ def _replan(repeats: int) -> dict:
         t0 = time.perf_counter()
         node.step(0.1 + i)
         times.append(time.perf_counter() - t0)
-        assert node.plans["blocked"] == 1, node.plans
+        # the replan happened, and its path is clear of the wall for the whole footprint
+        assert node.plans["blocked"] == 1 and node.state == "ok", (node.plans, node.state)
+        assert math.isinf(node.core.first_blocked_m(walled, node.path))
     ms = np.array(times) * 1e3
     return {"replan_1000_median_ms": float(np.median(ms)),
             "replan_1000_max_ms": float(ms.max())}

@@ -5,7 +5,8 @@ resized to 640x480) when the data is present, and simulated frames of the defaul
 world at both sizes. The pipeline is :meth:`VisionMapper.integrate`: orange objects and
 white lines, ground projection through the per-pixel table, log-odds accumulation. Its
 peer is the same pipeline projecting with ``cv2.undistortPoints`` on every frame instead of
-the table computed once. The time to render simulated frames is not counted.
+the table computed once, and the same pipeline looking for lines at full resolution
+instead of on a 320-pixel-wide copy. The time to render simulated frames is not counted.
 
     python -m benchmarks.bench_vision [--json] [--frames 60]
 """
@@ -13,7 +14,9 @@ the table computed once. The time to render simulated frames is not counted.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
+import os
 import time
 from pathlib import Path
 
@@ -28,7 +31,8 @@ from perception.vision.mapper import VisionMapper, _to_world
 from robot_io.sim.camera import CameraRenderer
 from robot_io.sim.world import default_world
 
-DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "igvc" / "images"
+DATA = Path(os.environ.get("OPTCTL_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
+            ) / "igvc" / "images"
 IGVC_1024 = Intrinsics(621.0, 621.0, 511.5, 383.5, 1024, 768)
 ROBOT = RobotProfile(camera_mount=MountPose(x=0.2, z=1.2, pitch=0.35))
 
@@ -40,14 +44,19 @@ def real_frames(width: int, height: int) -> list[np.ndarray]:
             for f in frames if f is not None]
 
 
-def sim_frames(intr: Intrinsics, count: int) -> list[tuple[np.ndarray, tuple]]:
-    """Frames along a drive through the default world (start pose, heading east)."""
+def sim_frames(intr: Intrinsics, count: int) -> tuple[list[tuple[np.ndarray, tuple]], float]:
+    """Frames along a drive through the default world, and the median render time (ms)."""
     world = default_world()
     renderer = CameraRenderer(intr, ROBOT.camera_mount, world)
     s = world.start
     poses = [(s.x + 0.15 * k, s.y + 0.3 * math.sin(k / 8), s.psi + 0.2 * math.sin(k / 11))
              for k in range(count)]
-    return [(renderer.render(*p), p) for p in poses]
+    frames, times = [], []
+    for p in poses:
+        t0 = time.perf_counter()
+        frames.append((renderer.render(*p), p))
+        times.append(time.perf_counter() - t0)
+    return frames, 1000 * float(np.median(times))
 
 
 class UndistortEveryFrame(VisionMapper):
@@ -113,9 +122,13 @@ def main(argv: list[str] | None = None) -> dict:
     figures: dict[str, float | int | None] = {}
     sizes = {"640x480": IGVC_1024.scaled(640, 480), "1024x768": IGVC_1024}
     for name, intr in sizes.items():
-        sim = sim_frames(intr, args.frames)
+        sim, render_ms = sim_frames(intr, args.frames)
+        figures[f"render_ms_{name}"] = render_ms
+        rows[f"{name}: simulated camera render ms (median)"] = render_ms
         sim_rate, sim_cpu = fps(VisionMapper(params, ROBOT, intr), sim, 2)
         peer_rate, peer_cpu = fps(UndistortEveryFrame(params, ROBOT, intr), sim, 2)
+        full = dataclasses.replace(params, line_work_width_px=intr.width)
+        full_rate, full_cpu = fps(VisionMapper(full, ROBOT, intr), sim, 1)
         stages = stage_ms(VisionMapper(params, ROBOT, intr), sim[:20])
         real = real_frames(intr.width, intr.height) if DATA.is_dir() else []
         pose = (0.0, 0.0, 0.0)
@@ -134,6 +147,9 @@ def main(argv: list[str] | None = None) -> dict:
             f"{real_rate:.1f} / {real_cpu:.1f}" if real else "no data")
         rows[f"{name}: peer (undistort per frame), fps wall / CPU"] = (
             f"{peer_rate:.1f} / {peer_cpu:.1f}")
+        figures[f"full_res_lines_peer_fps_{name}"] = full_rate
+        rows[f"{name}: peer (lines at full resolution), fps wall / CPU"] = (
+            f"{full_rate:.1f} / {full_cpu:.1f}")
         for stage, ms in stages.items():
             figures[f"{stage}_ms_{name}"] = ms
             rows[f"{name}: {stage} ms (median)"] = ms

@@ -139,7 +139,7 @@ class MpcController:
     dt_s: float = 0.05
     lag_s: float = 0.1
     weights: MpcWeights = field(default_factory=MpcWeights)
-    time_budget_s: float = 0.005
+    time_budget_s: float = 0.010
     max_iter: int = 400
     fallback: LinearLaw | None = None
     name: str = "mpc"

@@ -268,6 +268,9 @@ class PlannerParams:
     slow_speed_factor: float = param(0.5, lo=0.05, hi=1.0)
     bug_follow_m: float = param(5.0, lo=0.0, hi=1000.0,
                                 doc="boundary following appended to a partial path")
+    coarse_above_cells: int = param(250_000, lo=0, hi=10**9,
+                                    doc="maps with more cells are searched at half "
+                                        "resolution first (string pulled at full)")
 
 
 @dataclass(frozen=True)
@@ -306,7 +309,7 @@ class SteeringParams:
     horizon_steps: int = param(20, lo=2, hi=500)
     horizon_dt_s: float = param(0.05, lo=0.001, hi=1.0)
     actuator_lag_s: float = param(0.1, lo=0.01, hi=5.0, doc="first-order lag the MPC models")
-    time_budget_ms: float = param(5.0, lo=0.0, hi=1000.0, open_lo=True,
+    time_budget_ms: float = param(10.0, lo=0.0, hi=1000.0, open_lo=True,
                                   doc="an MPC step over this falls back to the linear law")
     max_iterations: int = param(400, lo=1, hi=100000)
     weight_following: float = param(20.0, lo=0.0, hi=1e6)

@@ -239,11 +239,36 @@ class Stack:
             close()
 
 
+def placed_in(config: Config, start) -> Config:
+    """The config of a robot placed at a known start in a simulated world.
+
+    The map frame is the world's: the pose estimator starts from the start pose (as a robot
+    set down at a surveyed start) and uses the simulated GPS's datum, unless the user's
+    config already says otherwise.
+    """
+    from dataclasses import replace
+
+    estimator, gps = config.pose_estimator, config.sim.gps
+    if estimator.datum_latitude_deg is None or estimator.datum_longitude_deg is None:
+        estimator = replace(estimator, datum_latitude_deg=gps.datum_latitude_deg,
+                            datum_longitude_deg=gps.datum_longitude_deg)
+    if (estimator.initial_x_m, estimator.initial_y_m, estimator.initial_psi_rad) == (0, 0, 0):
+        estimator = replace(estimator, initial_x_m=start.x, initial_y_m=start.y,
+                            initial_psi_rad=start.psi)
+    goals = config.goal_publisher
+    if goals.datum_latitude_deg is None or goals.datum_longitude_deg is None:
+        goals = replace(goals, datum_latitude_deg=gps.datum_latitude_deg,
+                        datum_longitude_deg=gps.datum_longitude_deg)
+    return replace(config, pose_estimator=estimator, goal_publisher=goals)
+
+
 def build_stack(config: Config, world, goals: Sequence, start, options: StackOptions,
                 node_names: Sequence[str] = STACK_NODES, bus: Bus | None = None) -> Stack:
     from robot_io.sim.simulation import build_simulation
 
     simulation = build_simulation(world, config, options.seed, start)
+    s = simulation.robot.state
+    config = placed_in(config, s)
     bus = bus or Bus()
     executor = (RealTimeExecutor(bus=bus) if options.realtime else SimExecutor(bus=bus))
     monitor = RunMonitor(goal_count=len(goals)).attach(bus)

@@ -39,14 +39,21 @@ from optctl.messages import (
 )
 from optctl.node import Node
 from optctl.params import RobotProfile, SteeringParams
+from optctl.profile import Limits, plan
 from planning import segments as geometry
 
 
 class PathReference:
-    """Turns a crawler state and nominal speed into a :class:`Reference` on one path."""
+    """Turns a crawler state and nominal speed into a :class:`Reference` on one path.
 
-    def __init__(self, segments: Sequence[PathSegment]):
+    The extrapolated speed is capped by the path's braking curve (``profile.plan`` with the
+    profiler's limits), so the horizon sees a stop at a spin or at the end coming before
+    ``speed_nominal`` starts to fall, and the MPC does not speed up into it.
+    """
+
+    def __init__(self, segments: Sequence[PathSegment], limits: Limits):
         self.segments = tuple(segments)
+        self.plan = plan(self.segments, limits, start_speed=None)
         lengths = np.array([s.length for s in self.segments])
         self.starts = np.concatenate([[0.0], np.cumsum(lengths)])
         self.kappa = np.array([s.curvature for s in self.segments])
@@ -64,6 +71,10 @@ class PathReference:
             v[:] = 0.0
         i = state.seg_index
         on_spin = bool(self.is_spin[i])
+        travelled = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt_s)])
+        k, offset = self.plan.motion_of(i)
+        v[1:] = np.minimum(v[1:], self.plan.motions[k].speed_at(
+            offset + state.lseg_des + travelled[1:]))
         travelled = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt_s)])
         s = self.starts[i] + state.lseg_des + travelled
         j = np.clip(np.searchsorted(self.starts, s, side="right") - 1, i, len(self.segments) - 1)
@@ -127,7 +138,8 @@ class Steering(Node):
                  pose_topic: str = "pose_actual", state_topic: str = "crawler_des_state",
                  speed_topic: str = "speed_nominal", path_topic: str = "path_list",
                  cmd_topic: str = "cmd_vel", status_topic: str = "steering/status",
-                 name: str = "steering", controller: Controller | None = None):
+                 name: str = "steering", controller: Controller | None = None,
+                 profile_fraction: float = 0.9):
         super().__init__(name, params.rate_hz)
         self.params = params
         self.profile = profile
@@ -140,6 +152,8 @@ class Steering(Node):
         self.controller = controller or make_controller(params, profile)
         self.limits = ControlLimits.from_robot(profile, 1.0 / params.rate_hz,
                                                params.reverse_speed_mps)
+        # the braking curve the speed profiler follows (its ``authority_fraction``)
+        self.preview_limits = Limits.from_robot(profile).scaled(profile_fraction)
         self.reference: PathReference | None = None
         self.path_id = -1
         self.pose: PoseEstimate | None = None
@@ -191,7 +205,7 @@ class Steering(Node):
         except UserError:
             self.rejected["path"] += 1
             return
-        self.reference = PathReference(segments)
+        self.reference = PathReference(segments, self.preview_limits)
         self.path_id = message.path_id
         self.controller.reset()
 

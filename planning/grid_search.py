@@ -446,6 +446,43 @@ def _pull(w, cells, x0, y0, x1, y1):
     return out
 
 
+@nb.njit(cache=True)
+def _pull_polyline(w, pts):
+    """Greedy line-of-sight reduction of a collision-free polyline (cell units), with the
+    same rule as :func:`_pull`: a shortcut may not touch higher ``w`` than what it replaces."""
+    n = len(pts)
+    edge_max = np.empty(n)
+    for i in range(n - 1):
+        edge_max[i + 1] = line_cost(w, pts[i, 0], pts[i, 1], pts[i + 1, 0], pts[i + 1, 1])
+    out = np.empty((n, 2))
+    out[0] = pts[0]
+    count = 1
+    anchor = 0
+    allowed = 0.0
+    for i in range(1, n - 1):
+        allowed = max(allowed, max(edge_max[i], edge_max[i + 1]))
+        if line_cost(w, pts[anchor, 0], pts[anchor, 1], pts[i + 1, 0], pts[i + 1, 1]) > allowed:
+            out[count] = pts[i]
+            count += 1
+            anchor = i
+            allowed = edge_max[i + 1]
+    out[count] = pts[n - 1]
+    return out[:count + 1].copy()
+
+
+@nb.njit(cache=True)
+def _coarsen(w):
+    """2×2 max-pooling (a block is as costly as its worst cell; partial edge blocks are
+    blocked), so a path on the coarse grid is collision-free on the fine one."""
+    rows, cols = w.shape
+    out = np.full(((rows + 1) // 2, (cols + 1) // 2), np.inf, dtype=np.float32)
+    for r in range(rows // 2):
+        for c in range(cols // 2):
+            out[r, c] = max(max(w[2 * r, 2 * c], w[2 * r + 1, 2 * c]),
+                            max(w[2 * r, 2 * c + 1], w[2 * r + 1, 2 * c + 1]))
+    return out
+
+
 @dataclass(frozen=True)
 class SearchResult:
     """A search's outcome; ``waypoints`` (M, 2) are (x, y) in cell units."""
@@ -471,17 +508,20 @@ class GridSearch:
         self._parent = np.empty(n, dtype=np.int64)
         self._stamp = np.zeros(n, dtype=np.int64)
         self._query = 0
+        self._coarse: GridSearch | None = None
 
     def search(self, w: np.ndarray, start_xy: tuple[float, float],
                goal_xy: tuple[float, float], uniform: bool = False,
-               heuristic_weight: float = 1.0) -> SearchResult:
+               heuristic_weight: float = 1.0, coarse: bool = False) -> SearchResult:
         """Path from ``start_xy`` to ``goal_xy`` (cell units) over ``w``.
 
         ``uniform`` says every free cell has weight 1, so Jump Point Search applies (same
         optimal length, far fewer expansions). The start cell must be free. If the goal is
         unreachable (or blocked), the result ends at the reachable cell nearest the goal
         (found by A*) with ``reached`` False. ``heuristic_weight`` > 1 trades optimality
-        (bounded by that factor) for speed on weighted grids.
+        (bounded by that factor) for speed on weighted grids. ``coarse`` first searches a
+        2×2 max-pooled grid (a quarter of the cells; for big maps) and pulls the string on
+        the full one, falling back to the full grid when the coarse one has no way through.
         """
         if w.shape != self.shape or w.dtype != np.float32:
             raise ValueError(f"weights must be float32 of shape {self.shape}")
@@ -493,6 +533,10 @@ class GridSearch:
         if not w[sr, sc] < np.inf:
             raise ValueError("start cell is blocked")
         w = np.ascontiguousarray(w)
+        if coarse:
+            result = self._coarse_search(w, start_xy, goal_xy, heuristic_weight)
+            if result is not None:
+                return result
         start, goal = sr * cols + sc, gr * cols + gc
         reached = False
         if uniform and w[gr, gc] < np.inf:
@@ -512,6 +556,22 @@ class GridSearch:
         waypoints = _pull(w, cells, float(start_xy[0]), float(start_xy[1]), x1, y1)
         return SearchResult(bool(reached), cells, float(self._g[end]), int(expanded),
                             waypoints)
+
+
+    def _coarse_search(self, w, start_xy, goal_xy, heuristic_weight) -> SearchResult | None:
+        wc = _coarsen(w)
+        sx, sy, gx, gy = (float(v) / 2 for v in (*start_xy, *goal_xy))
+        if not (wc[int(sy), int(sx)] < np.inf and wc[int(gy), int(gx)] < np.inf):
+            return None  # start or goal beside an obstacle: only the full grid will do
+        if self._coarse is None or self._coarse.shape != wc.shape:
+            self._coarse = GridSearch(wc.shape)
+        result = self._coarse.search(wc, (sx, sy), (gx, gy), heuristic_weight=heuristic_weight)
+        if not result.reached:
+            return None
+        ccols = wc.shape[1]
+        cells = (result.cells // ccols) * 2 * self.shape[1] + (result.cells % ccols) * 2
+        return SearchResult(True, cells, 2.0 * result.cost, result.expanded,
+                            _pull_polyline(w, result.waypoints * 2.0))
 
 
 def weights_from_blocked(blocked: np.ndarray) -> np.ndarray:

@@ -74,16 +74,14 @@ class GridPlanner:
         self._clear: tuple[CSpaceGrid, np.ndarray] | None = None
 
     # -- maps ---------------------------------------------------------------------------
-    def costs(self, grid: CSpaceGrid) -> np.ndarray:
-        """int16 costs with unknown resolved (free, or lethal when unknown is not free)."""
-        cells = grid.cells.astype(np.int16)
-        unknown = 0 if self.params.unknown_is_free else self.params.lethal_cost
-        return np.where(cells < 0, np.int16(unknown), cells)
-
-    def weights(self, cost: np.ndarray) -> np.ndarray:
-        w = (1.0 + self.params.cost_weight * cost.astype(np.float32) / 100.0).astype(np.float32)
-        w[cost >= self.params.lethal_cost] = np.inf
-        return w
+    def weights(self, grid: CSpaceGrid) -> np.ndarray:
+        """Step-cost multipliers of the map's cells (float32, inf blocked), by lookup table:
+        1 + cost_weight·cost/100 below the lethal cost; unknown as free or lethal."""
+        lut = np.full(256, np.inf, dtype=np.float32)
+        costs = np.arange(self.params.lethal_cost)
+        lut[costs] = 1.0 + self.params.cost_weight * costs / 100.0
+        lut[255] = 1.0 if self.params.unknown_is_free else np.inf  # -1 as uint8
+        return lut[grid.cells.view(np.uint8)]
 
     def samples(self, grid: CSpaceGrid) -> tuple[np.ndarray, np.ndarray]:
         """The footprint's perimeter sampled at a cell (the obstacles behind the maps are
@@ -191,19 +189,18 @@ class GridPlanner:
             g.psi is None or math.isfinite(g.psi))]
         if not valid:
             return PlanResult("invalid_goal", detail="goal coordinates are not finite")
-        cost = self.costs(grid)
-        w = self.weights(cost)
+        w = self.weights(grid)
         res = grid.resolution_m
         sx, sy = (start[0] - grid.origin_x) / res, (start[1] - grid.origin_y) / res
-        rows, cols = cost.shape
+        rows, cols = w.shape
         if not (0 <= sx < cols and 0 <= sy < rows):
             return PlanResult("start_off_map", detail=f"start ({start[0]:.2f}, {start[1]:.2f})"
                               " is outside the map")
         if not w[int(sy), int(sx)] < np.inf:
             return PlanResult("start_blocked", detail=f"start ({start[0]:.2f}, {start[1]:.2f})"
                               " is inside an obstacle")
-        if self._search is None or self._search.shape != cost.shape:
-            self._search = GridSearch(cost.shape)
+        if self._search is None or self._search.shape != w.shape:
+            self._search = GridSearch(w.shape)
         failures: list[PlanResult] = []
         best: PlanResult | None = None
         for goal in valid:
@@ -262,7 +259,8 @@ class GridPlanner:
             tried.append(margin)
             wm = w if margin == 0 else self._with_margin(grid, w, margin, start_xy, target)
             result = self._search.search(wm, start_xy, search_goal, uniform=False,
-                                         heuristic_weight=self.params.heuristic_weight)
+                                         heuristic_weight=self.params.heuristic_weight,
+                                         coarse=w.size > self.params.coarse_above_cells)
             if not result.reached:
                 plan_margins = [m for m in plan_margins if m == 0.0]
                 continue

@@ -104,3 +104,20 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None
     finally:
         reader.close()
 
+
+
+def bag_summary(path: str | Path) -> dict:
+    """Message counts per topic and the time span, from the bag's index (nothing decoded)."""
+    from rosbags.rosbag2 import Reader
+
+    path = Path(path)
+    if not path.exists():
+        raise UserError(f"bag {path} does not exist")
+    try:
+        with Reader(path) as reader:
+            topics = {c.topic.lstrip("/"): c.msgcount for c in reader.connections}
+            types = {c.topic.lstrip("/"): c.msgtype for c in reader.connections}
+            return {"topics": topics, "types": types, "start_s": reader.start_time * 1e-9,
+                    "end_s": reader.end_time * 1e-9, "messages": reader.message_count}
+    except Exception as problem:
+        raise FormatError(f"cannot open bag: {problem}", str(path)) from None

@@ -53,3 +53,13 @@ def test_bad_pattern_and_folder_are_user_errors(tmp_path, capsys):
     assert "--pattern must look like 9x6" in capsys.readouterr().err
     assert cli(["calibrate", "--images", str(tmp_path / "nope")]) == 2
     assert "not a folder" in capsys.readouterr().err
+
+
+def test_reads_the_igvc_teams_xml_calibration(shared_data):
+    intr = load_intrinsics(shared_data / "igvc" / "reference" /
+                           "bumblebee2_out_camera_data_2013.xml")
+    assert (intr.width, intr.height) == (1024, 768)
+    assert intr.fx == pytest.approx(819.99041, abs=1e-4) and intr.cx == 511.5
+    assert intr.dist[0] == pytest.approx(-0.380929, abs=1e-6)
+    half = intr.scaled(512, 384)  # same field of view at half the size
+    assert half.fx == pytest.approx(intr.fx / 2) and half.cx == pytest.approx(255.5)

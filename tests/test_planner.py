@@ -188,11 +188,16 @@ def test_bad_goals_give_a_clear_status(goal, state):
 def test_goal_tolerance_moves_goal_and_says_so():
     occ = room()
     occ[90:110, 90:110] = True
-    planner = GridPlanner(PlannerParams(goal_tolerance_m=0.6), PROFILE)
-    result = planner.plan(cspace(occ), (1.5, 5.0, 0.0), [Goal(4.45, 5.0)])
+    grid = cspace(occ)
+    # within 0.5 m there is no pose where the footprint fits at any heading: still blocked
+    tight = GridPlanner(PlannerParams(goal_tolerance_m=0.5), PROFILE)
+    assert tight.plan(grid, (1.5, 5.0, 0.0), [Goal(4.45, 5.0)]).state == "goal_blocked"
+    planner = GridPlanner(PlannerParams(goal_tolerance_m=1.0), PROFILE)
+    result = planner.plan(grid, (1.5, 5.0, 0.0), [Goal(4.45, 5.0)])
     assert result.state == "goal_moved" and "moved" in result.detail
     end = sg.end_pose(result.segments[-1])
-    assert 0 < math.hypot(end[0] - 4.45, end[1] - 5.0) <= 0.6
+    assert 0.5 < math.hypot(end[0] - 4.45, end[1] - 5.0) <= 1.0
+    assert math.isinf(planner.first_blocked_m(grid, result.segments))
 
 
 def test_empty_map_and_start_in_obstacle():

@@ -157,3 +157,14 @@ def test_vision_command_fails_cleanly_without_readable_images(tmp_path, capsys):
     assert cli(["vision", str(tmp_path / "missing.png")]) == 2
     err = capsys.readouterr().err
     assert "no image could be read" in err and "Traceback" not in err
+
+
+def test_colour_range_detector_finds_blue_boxes_and_ignores_orange():
+    image = np.zeros((240, 320, 3), np.uint8)
+    image[:] = (45, 125, 55)
+    cv2.rectangle(image, (20, 60), (70, 120), (200, 60, 20), -1)  # blue (BGR)
+    cv2.rectangle(image, (150, 80), (190, 200), (0, 105, 250), -1)  # orange
+    det = detect_all(image, colour=((100, 120, 80), (130, 255, 255)))
+    assert [o.box for o in det.colour_objects] == [(20, 60, 51, 61)]
+    assert [o.box for o in det.objects] == [(150, 80, 41, 121)]
+    assert len(det.colour_objects[0].footprint) == 51  # its whole bottom edge, on grass

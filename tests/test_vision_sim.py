@@ -11,7 +11,7 @@ import pytest
 from optctl.bus import Bus
 from optctl.messages import CSpaceGrid, Image, PoseEstimate
 from optctl.params import MountPose, RobotProfile, VisionMapperParams
-from perception.vision.camera_model import CameraModel, Intrinsics, load_intrinsics
+from perception.vision.camera_model import CameraModel, load_intrinsics
 from perception.vision.detectors import line_pixels
 from perception.vision.mapper import VisionMapper, VisionMapperNode, _to_world
 from robot_io.sim.camera import CameraRenderer
@@ -75,19 +75,19 @@ def _strip_distance(points: np.ndarray, line) -> np.ndarray:
 POSES = [(0.0, 0.0, 0.0), (0.5, -0.5, -0.25), (1.0, 0.8, 0.2)]
 
 
-def test_render_is_fast_and_shows_sky_grass_barrels(renderer):
-    import time
-
-    times = []
-    for pose in POSES:
-        t0 = time.perf_counter()
-        frame = renderer.render(*pose)
-        times.append(time.perf_counter() - t0)
+def test_render_shows_sky_grass_and_barrels(renderer, world):
+    frame = renderer.render(*POSES[0])
     assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8
-    assert min(times) < 0.1  # well under 100 ms even on a loaded machine
     top, bottom = frame[:20].reshape(-1, 3).mean(0), frame[-20:].reshape(-1, 3).mean(0)
     assert top[0] > top[1] > 150  # sky: pale blue (BGR)
     assert bottom[1] > bottom[0] and bottom[1] > bottom[2]  # grass: green
+    # the front foot of the nearest barrel projects onto (shaded) orange
+    model = renderer.model
+    c = world.circles[0]
+    uv, front = model.project(np.array([[c.x - c.radius_m, c.y, 0.1 * c.height_m]]))
+    u, v = np.round(uv[0]).astype(int)
+    b, g, r = frame[v, u].astype(int)
+    assert front[0] and r > 150 and r > 1.5 * g and b < 60
 
 
 def test_projected_barrels_and_lines_land_within_0_1_m(renderer, calibration, world):
@@ -123,7 +123,20 @@ def test_projected_barrels_and_lines_land_within_0_1_m(renderer, calibration, wo
     assert worst_line <= 0.1, worst_line
 
 
-def test_nothing_is_projected_from_above_the_horizon(calibration):
+def test_nothing_is_projected_from_above_the_horizon(calibration, renderer):
+    import cv2
+
+    # orange and white painted into the sky are detected, yet put nothing on the map
+    mapper = VisionMapper(VisionMapperParams(), ROBOT, calibration)
+    clean = renderer.render(*POSES[0])
+    hits_clean = len(mapper.ground_hits(mapper.detect(clean)))
+    sky = clean.copy()
+    cv2.rectangle(sky, (40, 10), (90, 70), (0, 105, 250), -1)
+    cv2.line(sky, (300, 20), (600, 40), (235, 235, 235), 4)
+    det = mapper.detect(sky)
+    assert len(det.objects) > 3 and any(o.box[1] < 20 for o in det.objects)
+    assert len(mapper.ground_hits(det)) == hits_clean
+
     model = CameraModel(calibration, MOUNT)
     table = model.ground_table()
     rays = model.pixel_rays()

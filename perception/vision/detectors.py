@@ -3,17 +3,19 @@
 Each detector is a plain function of a BGR image (no bus, no camera model), so it can be
 checked on still frames (``optctl vision``) and reused by the mapper.
 
-- Orange objects: an HSV threshold, then connected components merged across the white
-  stripes of a construction barrel: two orange blobs belong to one object when they overlap
-  horizontally and the vertical gap between them is no taller than the bands themselves.
-  The footprint is the lowest mask pixel of every column in the object's bottom band --
-  where the object touches the ground.
+- Orange objects: an HSV threshold (wide enough for a barrel in shade), connected
+  components cut where a barrel stands in front of another (a step in the blob's bottom
+  edge), then merged across the white stripes of a construction barrel: two orange bands
+  belong to one object when they are centred on each other, of similar width, and the gap
+  between them is no taller than the bands. The footprint is the lowest pixel of every
+  column in the object's bottom band that has ground below it -- where the object stands.
 - White lines on grass: painted lines are thin, brighter than the grass around them in
   every channel, and neutral or bluish where grass is green or yellow and soil is red. The
   test runs on a copy reduced to ``line_work_width_px`` (grass blades average out, lines of
   a few centimetres survive), against a median background, only where grass dominates the
-  neighbourhood (so sky, buildings and barrel stripes are not lines), keeping connected
-  strokes at least ``line_min_length`` long.
+  neighbourhood and not on bright neutral areas wider than a line (sky, white barrels,
+  walls, a barrel's stripes), keeping connected strokes at least ``line_min_length_frac``
+  of the width long.
 """
 
 from __future__ import annotations
@@ -26,7 +28,11 @@ import numpy as np
 
 @dataclass(frozen=True)
 class DetectorSettings:
-    """Thresholds of the detectors (OpenCV HSV: hue 0..179, saturation and value 0..255)."""
+    """Thresholds of the detectors (OpenCV HSV: hue 0..179, saturation and value 0..255).
+
+    ``line_*_px`` are pixels of the working copy (``line_work_width_px`` wide); ``*_frac``
+    are fractions of the image (area, width or an object's height).
+    """
 
     orange_hue_max: int = 22
     orange_hue_wrap_min: int = 165
@@ -280,8 +286,7 @@ def detect_lines(image: np.ndarray, s: DetectorSettings | None = None,
     else, such as detected barrels whose white stripes would otherwise read as paint.
     """
     s = s or DetectorSettings()
-    height, width = image.shape[:2]
-    scale = min(1.0, s.line_work_width_px / width)
+    scale = min(1.0, s.line_work_width_px / image.shape[1])
     small = image if scale == 1.0 else cv2.resize(image, None, fx=scale, fy=scale,
                                                   interpolation=cv2.INTER_AREA)
     valid = valid_mask(small).astype(np.uint8)

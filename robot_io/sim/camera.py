@@ -30,20 +30,21 @@ GRAY_BGR = np.array([120, 120, 120], dtype=np.float32)
 COLORS = {"orange": ORANGE_BGR, "white": WHITE_BGR, "gray": GRAY_BGR}
 #: an IGVC barrel, bottom to top: orange, white, orange, white, orange (fractions of height)
 STRIPES = (0.0, 0.24, 0.4, 0.6, 0.76, 1.0)
-TEXTURE_M = 0.01
+TEXTURE_M = 0.02
+MARGIN_M = 10.0
 
 
 class GroundTexture:
-    """Grass with a little per-patch variation and the painted lines, 1 cm per texel."""
+    """The ground as a BGR image, 2 cm per texel: grass in 4 cm patches, painted lines."""
 
     def __init__(self, world: World, seed: int = 0):
         import cv2
 
         xmin, ymin, xmax, ymax = world.bounds
-        self.x0, self.y0 = xmin - 5.0, ymin - 5.0
-        w = int(math.ceil((xmax - xmin + 10.0) / TEXTURE_M))
-        h = int(math.ceil((ymax - ymin + 10.0) / TEXTURE_M))
-        self.lines = np.zeros((h, w), dtype=np.uint8)
+        self.x0, self.y0 = xmin - MARGIN_M, ymin - MARGIN_M
+        w = int(math.ceil((xmax - xmin + 2 * MARGIN_M) / TEXTURE_M))
+        h = int(math.ceil((ymax - ymin + 2 * MARGIN_M) / TEXTURE_M))
+        paint = np.zeros((h, w), dtype=np.uint8)
         shift = 4  # sub-texel precision of the drawn outlines
         for line in world.lines:
             pts = (np.asarray(line.points) - (self.x0, self.y0)) / TEXTURE_M
@@ -51,29 +52,19 @@ class GroundTexture:
             for a, b in zip(pts[:-1], pts[1:], strict=True):
                 d = b - a
                 n = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-12) * half
-                quad = np.array([a + n, b + n, b - n, a - n])
-                cv2.fillPoly(self.lines, [np.round(quad * (1 << shift)).astype(np.int32)], 1,
+                quad = np.array([a + n, b + n, b - n, a - n]) - 0.5  # texel centres
+                cv2.fillPoly(paint, [np.round(quad * (1 << shift)).astype(np.int32)], 1,
                              shift=shift)
-            for p in pts:  # round joints, as a painted polyline has
-                cv2.circle(self.lines, tuple(np.round(p * (1 << shift)).astype(int)),
+            for p in pts - 0.5:  # round joints, as a painted polyline has
+                cv2.circle(paint, tuple(np.round(p * (1 << shift)).astype(int)),
                            int(round(half * (1 << shift))), 1, -1, shift=shift)
         rng = np.random.default_rng(seed)
-        self.noise = rng.normal(0.0, 1.0, (256, 256)).astype(np.float32)
-        self.noise = cv2.GaussianBlur(self.noise, (0, 0), 1.0) * 12.0
-
-    def colour(self, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
-        """BGR (N, 3) float of ground points."""
-        col = np.floor((gx - self.x0) / TEXTURE_M).astype(np.int64)
-        row = np.floor((gy - self.y0) / TEXTURE_M).astype(np.int64)
-        h, w = self.lines.shape
-        inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-        paint = np.zeros(gx.shape, dtype=bool)
-        paint[inside] = self.lines[row[inside], col[inside]] > 0
-        # grass patches of ~4 cm, tiled over the ground
-        shade = self.noise[(row // 4) % 256, (col // 4) % 256]
-        out = GRASS_BGR + shade[:, None]
-        out[paint] = LINE_BGR
-        return out
+        noise = cv2.GaussianBlur(rng.normal(0.0, 1.0, (h // 2 + 1, w // 2 + 1)).astype(
+            np.float32), (0, 0), 1.0) * 12.0
+        noise = np.repeat(np.repeat(noise, 2, axis=0), 2, axis=1)[:h, :w]
+        image = GRASS_BGR + noise[..., None]
+        image[paint > 0] = LINE_BGR
+        self.image = np.clip(image, 0, 255).astype(np.uint8)
 
 
 def _sky(dz: np.ndarray) -> np.ndarray:
@@ -84,25 +75,76 @@ def _sky(dz: np.ndarray) -> np.ndarray:
 
 
 class CameraRenderer:
-    """Renders ``world`` as the camera on a robot at a given pose sees it."""
+    """Renders ``world`` as the camera on a robot at a given pose sees it.
+
+    The camera is fixed on the robot and the ground is flat, so the ground point and its
+    distance under every pixel are fixed in ``base_link``: a frame only moves them to the
+    pose and samples the ground texture there (``cv2.remap``).
+    """
 
     def __init__(self, intrinsics: Intrinsics, mount, world: World, seed: int = 0):
         self.model = CameraModel(intrinsics, mount)
         self.world = world
+        self.max_distance_m = 200.0
         self.rays = self.model.pixel_rays().reshape(-1, 3)
         v, u = np.mgrid[0:intrinsics.height, 0:intrinsics.width]
         self._norm = self.model.normalized(u, v).astype(np.float32)
         self._norm_limit = np.abs(self._norm).max(axis=0)
         self.texture = GroundTexture(world, seed)
-        self.max_distance_m = 200.0
+        ground = self.model.ground_points(self.rays)
+        far = np.hypot(*(ground - self.model.position[:2]).T) > self.max_distance_m
+        ground[far] = np.nan
+        self._ground_idx = np.nonzero(np.isfinite(ground[:, 0]))[0]
+        self._ground_xy = ground[self._ground_idx].astype(np.float32)
+        depth = np.full(len(self.rays), np.inf, dtype=np.float32)
+        dz = self.rays[self._ground_idx, 2]
+        depth[self._ground_idx] = -self.model.position[2] / dz
+        self._ground_depth = depth
+        self._sky = np.clip(_sky(self.rays[:, 2]), 0, 255).astype(np.uint8)
+        # widest horizontal bearing of any pixel's ray, from the camera's heading
+        self._yaw = mount.yaw
+        self._half_fov = float(np.max(np.abs(np.arctan2(self.rays[:, 1], self.rays[:, 0])
+                                             - mount.yaw)))
 
-    def _camera_in_world(self, x: float, y: float, psi: float):
+    def render(self, x: float, y: float, psi: float, t: float = 0.0) -> np.ndarray:
+        """A BGR uint8 frame for the robot at (x, y, psi) at time ``t``."""
+        import cv2
+
+        intr = self.model.intrinsics
         c, s = math.cos(psi), math.sin(psi)
+        gx, gy = self._ground_xy[:, 0], self._ground_xy[:, 1]
+        tex = self.texture
+        map_x = ((x - tex.x0) + c * gx - s * gy) / TEXTURE_M - 0.5
+        map_y = ((y - tex.y0) + s * gx + c * gy) / TEXTURE_M - 0.5
+        colour = self._sky.copy()
+        colour[self._ground_idx] = cv2.remap(
+            tex.image, map_x[None].astype(np.float32), map_y[None].astype(np.float32),
+            cv2.INTER_NEAREST, borderMode=cv2.BORDER_REFLECT)[0]
+        depth = self._ground_depth.copy()
         px, py, pz = self.model.position
         origin = np.array([x + c * px - s * py, y + s * px + c * py, pz])
-        r = self.rays
-        dirs = np.column_stack([c * r[:, 0] - s * r[:, 1], s * r[:, 0] + c * r[:, 1], r[:, 2]])
-        return origin, dirs
+        for circle in self.world.barrels_at(t):
+            self._cylinder(circle, origin, psi, depth, colour)
+        for quad, height, bgr in self._prisms(t):
+            self._prism(quad, height, bgr, origin, psi, depth, colour)
+        return colour.reshape(intr.height, intr.width, 3)
+
+    def _dirs(self, idx: np.ndarray, psi: float) -> np.ndarray:
+        """World-frame ray directions of the pixels ``idx``."""
+        c, s = math.cos(psi), math.sin(psi)
+        r = self.rays[idx]
+        return np.column_stack([c * r[:, 0] - s * r[:, 1], s * r[:, 0] + c * r[:, 1], r[:, 2]])
+
+    def _in_view(self, cx: float, cy: float, radius: float, origin, psi: float) -> bool:
+        """Cheap cull: a vertical solid within ``radius`` of (cx, cy) may be in the picture."""
+        dx, dy = cx - origin[0], cy - origin[1]
+        dist = math.hypot(dx, dy)
+        if dist > self.max_distance_m + radius:
+            return False
+        if dist <= radius:
+            return True
+        bearing = abs(math.remainder(math.atan2(dy, dx) - psi - self._yaw, 2 * math.pi))
+        return bearing <= self._half_fov + math.asin(min(1.0, radius / dist))
 
     def _pixel_box(self, points_world: np.ndarray, origin, psi: float):
         """Indices of the pixels inside the box the points' convex hull projects to.
@@ -143,29 +185,6 @@ class CameraRenderer:
         vv, uu = np.mgrid[v0:v1, u0:u1]
         return (vv * intr.width + uu).ravel()
 
-    def render(self, x: float, y: float, psi: float, t: float = 0.0) -> np.ndarray:
-        """A BGR uint8 frame for the robot at (x, y, psi) at time ``t``."""
-        intr = self.model.intrinsics
-        origin, dirs = self._camera_in_world(x, y, psi)
-        n = len(dirs)
-        depth = np.full(n, np.inf)
-        colour = np.empty((n, 3), dtype=np.float32)
-        dz = dirs[:, 2]
-        ground = dz < -1e-9
-        tg = np.where(ground, -origin[2] / np.where(ground, dz, -1.0), np.inf)
-        ground &= tg < self.max_distance_m
-        gi = np.nonzero(ground)[0]
-        depth[gi] = tg[gi]
-        colour[gi] = self.texture.colour(origin[0] + tg[gi] * dirs[gi, 0],
-                                         origin[1] + tg[gi] * dirs[gi, 1])
-        si = np.nonzero(~ground)[0]
-        colour[si] = _sky(dz[si])
-        for circle in self.world.barrels_at(t):
-            self._cylinder(circle, origin, dirs, psi, depth, colour)
-        for quad, height, bgr in self._prisms(t):
-            self._prism(quad, height, bgr, origin, dirs, psi, depth, colour)
-        return np.clip(colour, 0, 255).astype(np.uint8).reshape(intr.height, intr.width, 3)
-
     # -- solids ---------------------------------------------------------------------------
     def _prisms(self, t: float):
         for wall in self.world.walls:
@@ -178,9 +197,9 @@ class CameraRenderer:
                 yield (rectangle(mx, my, m.size[0], m.size[1], m.yaw), m.height_m,
                        COLORS.get(m.color, GRAY_BGR))
 
-    def _cylinder(self, circle, origin, dirs, psi, depth, colour) -> None:
+    def _cylinder(self, circle, origin, psi, depth, colour) -> None:
         cx, cy, r, h = circle.x, circle.y, circle.radius_m, circle.height_m
-        if math.hypot(cx - origin[0], cy - origin[1]) > self.max_distance_m:
+        if not self._in_view(cx, cy, r * 1.05, origin, psi):
             return
         a = np.linspace(0, 2 * math.pi, 24, endpoint=False)
         ring = np.column_stack([cx + r * 1.05 * np.cos(a), cy + r * 1.05 * np.sin(a)])
@@ -189,7 +208,7 @@ class CameraRenderer:
         idx = self._pixel_box(corners, origin, psi)
         if idx is None:
             return
-        d = dirs[idx]
+        d = self._dirs(idx, psi)
         ox, oy = origin[0] - cx, origin[1] - cy
         qa = d[:, 0] ** 2 + d[:, 1] ** 2
         qb = 2 * (ox * d[:, 0] + oy * d[:, 1])
@@ -219,19 +238,19 @@ class CameraRenderer:
         # a little Lambertian shading across the barrel, as the sun gives
         hx, hy = ox + t_hit[win] * d[win, 0], oy + t_hit[win] * d[win, 1]
         shade = np.where(side[win], 0.8 + 0.2 * (hx * 0.6 + hy * 0.8) / r, 1.0)
-        colour[sel] = out * shade[:, None].astype(np.float32)
+        colour[sel] = np.clip(out * shade[:, None].astype(np.float32), 0, 255)
 
-    def _prism(self, quad, height, bgr, origin, dirs, psi, depth, colour) -> None:
+    def _prism(self, quad, height, bgr, origin, psi, depth, colour) -> None:
+        centre = quad.mean(axis=0)
+        reach = float(np.max(np.hypot(*(quad - centre).T)))
+        if not self._in_view(centre[0], centre[1], reach, origin, psi):
+            return
         corners = np.vstack([np.column_stack([quad, np.zeros(4)]),
                              np.column_stack([quad, np.full(4, height)])])
-        if np.min(np.hypot(quad[:, 0] - origin[0], quad[:, 1] - origin[1])) > \
-                self.max_distance_m:
-            return
         idx = self._pixel_box(corners, origin, psi)
         if idx is None:
             return
-        d = dirs[idx]
-        centre = quad.mean(axis=0)
+        d = self._dirs(idx, psi)
         ex = quad[1] - quad[0]
         ey = quad[3] - quad[0]
         lx, ly = np.linalg.norm(ex), np.linalg.norm(ey)
