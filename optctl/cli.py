@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "map": ("map_cmd", "build an occupancy map from a laser log, write a PNG"),
     "calibrate": ("calibrate", "calibrate a camera from chessboard images (OpenCV YAML)"),
     "vision": ("vision", "find orange objects and white lines in still images"),
+    "node": ("node", "run chosen nodes in this process, topics over Zenoh"),
     "replay": ("replay", "re-run chosen nodes on the inputs recorded in a bag"),
     "report": ("report", "draw a recorded run (map, paths, trajectory, speeds) as PNG"),
 }

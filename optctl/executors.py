@@ -168,10 +168,14 @@ class RealTimeExecutor:
     BACKOFF_START_S = 0.05
     BACKOFF_MAX_S = 2.0
 
-    def __init__(self, nodes: Iterable[Node] = (), bus: Bus | None = None):
+    def __init__(self, nodes: Iterable[Node] = (), bus: Bus | None = None,
+                 epoch_s: float | None = None):
+        """``epoch_s`` (a ``time.time()`` value) shares one clock between processes; by
+        default the clock starts at zero now, on the monotonic clock."""
         self.bus = bus or Bus()
         self.bus.clock = self.clock
-        self._t0 = time.monotonic()
+        self._wall = time.monotonic if epoch_s is None else time.time
+        self._t0 = time.monotonic() if epoch_s is None else epoch_s
         self.nodes: list[Node] = []
         self._wakeups: dict[str, threading.Event] = {}
         self._threads: list[threading.Thread] = []
@@ -183,7 +187,7 @@ class RealTimeExecutor:
             self.add(node)
 
     def clock(self) -> float:
-        return time.monotonic() - self._t0
+        return self._wall() - self._t0
 
     now = property(clock)
 

@@ -22,10 +22,16 @@ counted in :attr:`MpcController.fallbacks`.
 from __future__ import annotations
 
 import functools
+import hashlib
 import logging
 import math
+import os
+import shutil
+import subprocess
+import tempfile
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy import sparse
@@ -119,15 +125,42 @@ def horizon_function(horizon: int, dt_s: float, lag_s: float):
         f_rows.append(f_prev)
     outputs = [ca.densify(ca.vertcat(*g_rows)), ca.vertcat(*f_rows), ca.horzcat(*a_all),
                ca.horzcat(*b_all), ca.horzcat(*c_all)]
-    inputs = [xi0, x_lin, u_lin, p]
+    function = ca.Function("mpc_horizon", [xi0, x_lin, u_lin, p], outputs)
     try:
-        return ca.Function("mpc_horizon", inputs, outputs,
-                           {"jit": True, "compiler": "shell", "jit_cleanup": True,
-                            "jit_options": {"flags": ["-O1"], "verbose": False}})
-    except RuntimeError as problem:  # no C compiler: casadi's virtual machine is slower
-        log.warning("casadi JIT unavailable (%s); MPC linearisation runs interpreted",
-                    str(problem).splitlines()[0])
-        return ca.Function("mpc_horizon", inputs, outputs)
+        return _compiled(function)
+    except (OSError, RuntimeError, subprocess.CalledProcessError) as problem:
+        log.warning("no compiled MPC linearisation (%s); casadi interprets it (slower)",
+                    str(problem).splitlines()[0] if str(problem) else type(problem).__name__)
+        return function
+
+
+def _compiled(function):
+    """``function`` as C compiled once into a shared library, cached across processes.
+
+    The cache file is named by a hash of the generated source, so a changed model never
+    loads a stale library; it is written under a temporary name and renamed (atomic), so
+    concurrent processes (parallel tests) cannot load a half-written file.
+    """
+    import casadi as ca
+
+    compiler = shutil.which("cc") or shutil.which("gcc")
+    if compiler is None:
+        raise OSError("no C compiler on PATH")
+    cache = Path(os.environ.get("OPTCTL_CACHE_DIR",
+                                Path(tempfile.gettempdir()) / "optctl-casadi"))
+    cache.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=cache) as work:
+        generator = ca.CodeGenerator("model.c", {"with_header": False})
+        generator.add(function)
+        source = Path(generator.generate(work + os.sep))
+        digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
+        library = cache / f"{function.name()}_{digest}.so"
+        if not library.exists():
+            partial = Path(work) / "model.so"
+            subprocess.run([compiler, "-O1", "-shared", "-fPIC", str(source), "-o",
+                            str(partial)], check=True, capture_output=True)
+            os.replace(partial, library)
+    return ca.external(function.name(), str(library))
 
 
 @dataclass

@@ -220,6 +220,7 @@ class StackOptions:
     distributed: bool = False
     progress: TextIO | None = None
     vision: bool = True
+    epoch_s: float | None = None  # a time.time() shared by the processes of one run
 
 
 @dataclass
@@ -270,7 +271,8 @@ def build_stack(config: Config, world, goals: Sequence, start, options: StackOpt
     s = simulation.robot.state
     config = placed_in(config, s)
     bus = bus or Bus()
-    executor = (RealTimeExecutor(bus=bus) if options.realtime else SimExecutor(bus=bus))
+    executor = (RealTimeExecutor(bus=bus, epoch_s=options.epoch_s) if options.realtime
+                else SimExecutor(bus=bus))
     monitor = RunMonitor(goal_count=len(goals)).attach(bus)
     stack = Stack(executor, simulation, monitor, {})
     for node in simulation.nodes:

@@ -370,8 +370,8 @@ class PathPlanner(Node):
 
     Replans when the goal changes, and after a map update when the remaining path (sampled
     at half a cell, footprint-aware) is blocked; the part being executed is kept up to the
-    braking distance v²/(2·decel) so the desired pose never jumps. Until a crawler reports
-    on the current path, the start is ``pose_actual``.
+    braking distance v²/(2·decel) so the desired pose never jumps. The start is the
+    crawler's desired pose; until a crawler reports, ``pose_actual``.
     """
 
     def __init__(self, params: PlannerParams, profile: RobotProfile,
@@ -447,7 +447,11 @@ class PathPlanner(Node):
                 and self.crawler.path_id == self.path_id and bool(self.path))
 
     def _start_and_prefix(self, grid: CSpaceGrid | None):
-        """The start pose and the kept part of the current path (up to braking distance)."""
+        """The start pose and the kept part of the current path (up to braking distance).
+
+        The start is the crawler's desired pose whenever there is one (on an older path
+        too: the crawler has not switched yet), else the pose estimate.
+        """
         if self._crawler_on_path():
             c = self.crawler
             index = min(max(c.seg_index, 0), len(self.path) - 1)
@@ -459,6 +463,8 @@ class PathPlanner(Node):
                 if grid is None or not math.isfinite(self.core.first_blocked_m(grid, keep)):
                     return start, keep
             return start, ()
+        if self.crawler is not None:
+            return (self.crawler.x_des, self.crawler.y_des, self.crawler.psi_des), ()
         if self.pose is not None:
             return (self.pose.x, self.pose.y, self.pose.psi), ()
         return None, ()

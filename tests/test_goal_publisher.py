@@ -10,8 +10,7 @@ from optctl.bus import Bus
 from optctl.errors import UserError
 from optctl.messages import GpsFix, PoseEstimate
 from optctl.params import GoalPublisherParams
-from planning.goal_publisher import (GoalPublisher, load_goal_file, parse_goal_data,
-                                     parse_goal_text)
+from planning.goal_publisher import GoalPublisher, load_goal_file, parse_goal_data, parse_goal_text
 from robot_io.geodesy import enu_to_geodetic
 
 DATUM = (41.5045, -81.6087)

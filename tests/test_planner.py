@@ -92,9 +92,9 @@ def test_alternatives_pick_quickest_and_off_map_one_ignored():
     assert result.state == "ok" and result.goal == Goal(3, 2)
 
 
-def _node(params=PlannerParams()):
+def _node(params: PlannerParams | None = None):
     bus = Bus()
-    node = PathPlanner(params, PROFILE).bind(bus)
+    node = PathPlanner(params or PlannerParams(), PROFILE).bind(bus)
     paths, statuses = [], []
     bus.on("path_list", paths.append)
     bus.on("planner/status", statuses.append)
@@ -159,7 +159,7 @@ def test_unreachable_goal_gives_partial_path_and_boundary_following():
     near = free_dist[(poses[k:, 1] / RES).astype(int), (poses[k:, 0] / RES).astype(int)]
     assert d_goal[k] < 2.0 and k < len(poses) - 10
     # the walk follows the box at the clearance where the footprint can spin (~0.5 m)
-    assert 0.4 < near.min() and near.max() < 0.65
+    assert near.min() > 0.4 and near.max() < 0.65
     travelled = np.sum(np.hypot(*np.diff(poses[k:, :2], axis=0).T))
     assert travelled > 1.0
     # a later map opens the box: the retry finds a full path

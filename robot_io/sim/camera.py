@@ -114,12 +114,17 @@ class CameraRenderer:
         c, s = math.cos(psi), math.sin(psi)
         gx, gy = self._ground_xy[:, 0], self._ground_xy[:, 1]
         tex = self.texture
-        map_x = ((x - tex.x0) + c * gx - s * gy) / TEXTURE_M - 0.5
-        map_y = ((y - tex.y0) + s * gx + c * gy) / TEXTURE_M - 0.5
+        n = len(gx)
+        rows = -(-n // 4096)  # remap wants maps under 32767 wide: fold them into rows
+        maps = np.zeros((2, rows * 4096), dtype=np.float32)
+        maps[0, :n] = ((x - tex.x0) + c * gx - s * gy) / TEXTURE_M - 0.5
+        maps[1, :n] = ((y - tex.y0) + s * gx + c * gy) / TEXTURE_M - 0.5
         colour = self._sky.copy()
-        colour[self._ground_idx] = cv2.remap(
-            tex.image, map_x[None].astype(np.float32), map_y[None].astype(np.float32),
-            cv2.INTER_NEAREST, borderMode=cv2.BORDER_REFLECT)[0]
+        if n:
+            sampled = cv2.remap(tex.image, maps[0].reshape(rows, 4096),
+                                maps[1].reshape(rows, 4096), cv2.INTER_NEAREST,
+                                borderMode=cv2.BORDER_REFLECT)
+            colour[self._ground_idx] = sampled.reshape(-1, 3)[:n]
         depth = self._ground_depth.copy()
         px, py, pz = self.model.position
         origin = np.array([x + c * px - s * py, y + s * px + c * py, pz])
