@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 from pathlib import Path
 
@@ -18,7 +19,8 @@ import numpy as np
 
 from optctl.output import emit, table
 
-DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "movingai"
+DATA = Path(os.environ.get("OPTCTL_DATA", Path(__file__).resolve().parent.parent.parent
+                          / "shared" / "data")) / "movingai"
 MAPS = ("arena", "den312d", "8room_000", "Berlin_0_256", "maze512-1-0", "random512-10-0")
 
 
@@ -110,6 +112,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--repeats", type=int, default=7, help="replans timed")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    if not (DATA / "maps").is_dir():
+        raise SystemExit(f"bench_planning: MovingAI maps not found under {DATA} "
+                         "(set OPTCTL_DATA to the shared data folder)")
     figures = {**_movingai(args.per_map), **_replan(args.repeats)}
     text = table({"ours median ms (search + fitting)": figures["median_ms"],
                   "pyastar2d median ms (cell path)": figures["pyastar2d_median_ms"],

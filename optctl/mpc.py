@@ -7,10 +7,13 @@ with speed v_r and spin w_r, so in its frame
     e_s' = v cos e_psi - v_r + w_r e_d,   e_d' = v sin e_psi - w_r e_s,   e_psi' = w - w_r,
     v' = (v_c - v)/tau,   w' = (w_c - w)/tau.
 
-casadi discretises this (RK4) and generates, once, one function mapped over the horizon
-that returns every stage's linearisation xi+ ≈ A_k xi + B_k u + c_k; it is compiled to C
-when a compiler is present and always called through casadi's zero-copy buffer API. Each
-step linearises around the last predicted trajectory, condenses the states out (the QP is
+casadi discretises this (RK4) and generates, once, one function over the horizon that
+returns every stage's linearisation xi+ ≈ A_k xi + B_k u + c_k and the condensed prediction;
+it is compiled to C once per model (cached on disk) and called through casadi's zero-copy
+buffer API. The input reference is v_r + tau·dv_r/dt (what makes the lagged speed follow
+v_r), and the actual speeds come from the lag model run on our own commands (no noisy speed
+estimate in the loop). Each step linearises around the last predicted trajectory,
+condenses the states out (the QP is
 then over the 2·N inputs only, which OSQP converges on in a few iterations), writes the new
 Hessian into OSQP's matrix data in place (``update(Px=..., q=..., l=..., u=...)``; the
 constraint matrix is fixed), warm-starts from the last solution and solves. Limits: speed,
@@ -348,14 +351,3 @@ class MpcController:
 
     def reset(self) -> None:
         self._x_bar = self._u_bar = self._warm = None
-
-    def qp(self):
-        """The last step's QP in OSQP form (P upper, q, A, l, u), for cross-checks."""
-        xi0, u_ref, last = self.last_stage
-        g, f = self._g_out.T, self._f_out
-        gw = self._q_sqrt * g
-        hessian = gw.T @ gw + self._h_fixed
-        gradient = gw.T @ (self._q_sqrt[:, 0] * f) - self._r * u_ref.reshape(-1)
-        gradient[:NU] -= self._s * last
-        return (sparse.triu(hessian, format="csc"), gradient, self._a_matrix.copy(),
-                self._l.copy(), self._u_vec.copy())

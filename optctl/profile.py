@@ -18,9 +18,10 @@ ramp (segment speed only, no curvature or wheel limits) that ``optctl profile`` 
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -100,6 +101,16 @@ class Motion:
     decel: np.ndarray
     cap_reason: tuple[str, ...]
     knot_speed: np.ndarray
+    _knot_list: list = field(init=False, repr=False, compare=False)
+    _speed_list: list = field(init=False, repr=False, compare=False)
+    _cap_list: list = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        # plain-float copies for the online profiler's scalar look-ups
+        object.__setattr__(self, "_knot_list", self.knots.tolist())
+        object.__setattr__(self, "_speed_list", self.knot_speed.tolist())
+        object.__setattr__(self, "_cap_list", list(zip(self.cap.tolist(), self.accel.tolist(),
+                                                       self.decel.tolist(), strict=True)))
 
     @property
     def length(self) -> float:
@@ -120,6 +131,24 @@ class Motion:
             self.knot_speed[i + 1] ** 2 + 2 * self.decel[i] * rest))
         return np.sqrt(np.maximum(v2, 0.0))
 
+    def segment_at(self, s: float) -> int:
+        """Index (within the motion) of the segment holding local position ``s``."""
+        return min(max(bisect.bisect_right(self._knot_list, s) - 1, 0), self.segment_count - 1)
+
+    def limits_at(self, s: float) -> tuple[float, float, float]:
+        """(speed cap, acceleration, deceleration) of the segment at local position ``s``."""
+        return self._cap_list[self.segment_at(s)]
+
+    def speed_at_point(self, s: float) -> float:
+        """:meth:`speed_at` for one position, without numpy's per-call overhead."""
+        s = min(max(s, 0.0), self.length)
+        i = self.segment_at(s)
+        knots, v = self._knot_list, self._speed_list
+        x, rest = s - knots[i], knots[i + 1] - s
+        cap, a, d = self._cap_list[i]
+        v2 = min(cap * cap, v[i] * v[i] + 2 * a * x, v[i + 1] * v[i + 1] + 2 * d * rest)
+        return math.sqrt(max(v2, 0.0))
+
     def min_speed_ahead(self, s: float, window: float) -> float:
         """Lowest profile speed over [s, s + window].
 
@@ -128,11 +157,11 @@ class Motion:
         segment, so the minimum sits at the window's end or at a knot inside it.
         """
         end = min(s + window, self.length)
-        best = float(self.speed_at(end))
-        lo = int(np.searchsorted(self.knots, s, side="right"))
-        hi = int(np.searchsorted(self.knots, end, side="left"))
+        best = self.speed_at_point(end)
+        lo = bisect.bisect_right(self._knot_list, s)
+        hi = bisect.bisect_left(self._knot_list, end)
         if hi > lo:
-            best = min(best, float(self.knot_speed[lo:hi].min()))
+            best = min(best, min(self._speed_list[lo:hi]))
         return best
 
     def time_s(self) -> float:
@@ -291,9 +320,8 @@ def limit_violations(segments: Sequence[PathSegment], profile: Plan, limits: Lim
     worst = {"lateral_accel_ratio": 0.0, "spin_ratio": 0.0, "wheel_speed_ratio": 0.0}
     half_track = 0.5 * limits.track_width_m
     for m in profile.motions:
-        for j in range(m.segment_count):
+        for j, (length, v0, v1, cap, a, d) in enumerate(m._pieces()):
             seg = segments[m.first_segment + j]
-            length, v0, v1, cap, a, d = next(p for i, p in enumerate(m._pieces()) if i == j)
             x_up, _ = _ramp_lengths(length, v0, v1, cap, a, d)
             top = math.sqrt(max(v0 * v0 + 2 * a * x_up, 0.0))
             if m.is_spin:

@@ -104,10 +104,8 @@ class SpeedFollower:
             jerk = lim.spin_jerk_radps3
             accel = decel = lim.max_spin_accel_radps2
         else:
-            j = int(np.clip(np.searchsorted(m.knots, position, side="right") - 1, 0,
-                            m.segment_count - 1))
+            _, accel, decel = m.limits_at(position)
             jerk = lim.max_jerk_mps3
-            accel, decel = float(m.accel[j]), float(m.decel[j])
         v = max(self.speed, 0.0)
         # far enough ahead that braking can build up before the limit curve drops
         window = v * (2.0 * decel / jerk + 2.0 * self.dt_s) + 1e-3

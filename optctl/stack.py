@@ -199,7 +199,7 @@ class RunMonitor:
             if record.reached_s is None or record.final_path is None:
                 continue
             segments = from_path_list(record.final_path)
-            optimum = plan(segments, limits).time_s if segments else 0.0
+            optimum = plan(segments, limits).time_s() if segments else 0.0
             taken = record.reached_s - record.final_path.stamp
             if optimum > 0.5:  # a goal reached with (almost) no motion has no ratio
                 ratios.append(taken / optimum)

@@ -218,6 +218,7 @@ class Steering(Node):
         detail = f"{self.controller.name}: {c.source}, {c.solve_ms:.3f} ms" if c else ""
         counters = tuple(sorted(self.rejected.items())) + tuple(
             (f"fallback_{k}", v) for k, v in sorted(self.fallbacks.items())) + (
-            ("stale_stops", self.stale_stops),)
+            ("stale_stops", self.stale_stops),
+            ("solves", getattr(self.controller, "solves", 0)))
         self.status_out.publish(Status(now, self.name, c.source if c else "idle", detail,
                                        counters))

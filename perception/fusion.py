@@ -49,6 +49,10 @@ def _resample(grid: CSpaceGrid, onto: CSpaceGrid) -> np.ndarray:
     if (grid.resolution_m == onto.resolution_m and grid.origin_x == onto.origin_x
             and grid.origin_y == onto.origin_y and grid.cells.shape == onto.cells.shape):
         return grid.cells
+    if grid.resolution_m == onto.resolution_m:
+        shift = _cell_shift(grid, onto)
+        if shift is not None:
+            return _shifted(grid, onto, *shift)
     cols = np.arange(onto.width)
     rows = np.arange(onto.height)
     xs, _ = onto.cell_center(cols, 0)
@@ -59,6 +63,27 @@ def _resample(grid: CSpaceGrid, onto: CSpaceGrid) -> np.ndarray:
     col_ok = (src_cols >= 0) & (src_cols < grid.width)
     row_ok = (src_rows >= 0) & (src_rows < grid.height)
     out[np.ix_(row_ok, col_ok)] = grid.cells[np.ix_(src_rows[row_ok], src_cols[col_ok])]
+    return out
+
+
+def _cell_shift(grid: CSpaceGrid, onto: CSpaceGrid) -> tuple[int, int] | None:
+    """(cols, rows) from ``onto``'s origin to ``grid``'s when it is a whole number of cells
+    (the mappers' grids: same resolution, origins on tile edges), else None."""
+    res = onto.resolution_m
+    dc = (grid.origin_x - onto.origin_x) / res
+    dr = (grid.origin_y - onto.origin_y) / res
+    if abs(dc - round(dc)) > 1e-6 or abs(dr - round(dr)) > 1e-6:
+        return None
+    return int(round(dc)), int(round(dr))
+
+
+def _shifted(grid: CSpaceGrid, onto: CSpaceGrid, dc: int, dr: int) -> np.ndarray:
+    """Whole-cell offset: one slice copy of the overlap instead of a gather per cell."""
+    out = np.full((onto.height, onto.width), -1, dtype=np.int8)
+    c0, c1 = max(0, dc), min(onto.width, dc + grid.width)
+    r0, r1 = max(0, dr), min(onto.height, dr + grid.height)
+    if c0 < c1 and r0 < r1:
+        out[r0:r1, c0:c1] = grid.cells[r0 - dr:r1 - dr, c0 - dc:c1 - dc]
     return out
 
 

@@ -297,6 +297,10 @@ class GridPlanner:
             grid.origin_x, grid.origin_y)
         all_pts = np.vstack([points, walk_pts[1:]])
         segs = sg.concatenate(prefix, self._fit(grid, w, all_pts, start[2], None))
+        blocked = self.first_blocked_m(grid, segs)
+        if math.isfinite(blocked):  # tight spot: drive only as far as the footprint fits
+            segs = _prefix_by_distance(segs, max(blocked - res, 0.0)) or (
+                sg.spin(*start, 0.0, self.limits),)
         near = math.hypot(points[-1][0] - goal.x, points[-1][1] - goal.y)
         return PlanResult("partial", segs, "no path to the goal in the map; partial path to "
                           f"{near:.2f} m from the goal then {len(walk) - 1} cells of "
@@ -509,7 +513,14 @@ class PathPlanner(Node):
             self.path_id += 1
             self.path_out.publish(sg.to_path_list(self.path, now, self.path_id,
                                                   self.goal.goal_id))
-        elif reason != "map":
+        elif reason != "map" and self.path:
+            # no way to the goal: stop (brake along what is being executed, then hold),
+            # rather than keep driving the old path; retries follow on map updates
+            x, y, psi = sg.end_pose(prefix[-1]) if prefix else start
+            limits = sg.SegmentLimits.from_profile(self.profile)
+            self.path_id += 1
+            self.path_out.publish(sg.to_path_list((*prefix, sg.spin(x, y, psi, 0.0, limits)),
+                                                  now, self.path_id, self.goal.goal_id))
             self.path = ()
         self._status(now, result.state, result.detail)
 

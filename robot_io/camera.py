@@ -37,7 +37,11 @@ def _open_capture(source):
 
 
 class CameraDriver(Node):
-    """Seed node "camera driver"; ``open_capture(source)`` lets tests stand in a device."""
+    """Seed node "camera driver"; ``open_capture(source)`` lets tests stand in a device.
+
+    ``profile`` is taken for the same constructor as :class:`robot_io.sim.camera.SimCamera`;
+    a real camera needs nothing from it (its mount is the vision mapper's business).
+    """
 
     def __init__(self, params: CameraParams, profile: RobotProfile | None = None, *,
                  topic: str = "camera/image", name: str = "camera",

@@ -12,6 +12,7 @@ scouting off; TLS endpoints when certificate files are configured.
 from __future__ import annotations
 
 import json
+import math
 import zlib
 from collections import deque
 from typing import Any
@@ -26,6 +27,7 @@ from robot_io import ros
 
 GRID_TILES = f"{ros.PACKAGE}/msg/GridTiles"
 GRID_ENCODING = GRID_TILES + "+zlib"
+KEYFRAME_S = 10.0  # a grid goes out whole this often, whatever the subscribers
 
 
 def zenoh_config(params: TransportParams, listen: tuple[str, ...] | None = None,
@@ -35,6 +37,7 @@ def zenoh_config(params: TransportParams, listen: tuple[str, ...] | None = None,
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(params.mode))
     config.insert_json5("scouting/multicast/enabled", json.dumps(params.multicast_scouting))
+    config.insert_json5("timestamping/enabled", "true")  # advanced pub/sub keep history
     config.insert_json5("listen/endpoints", json.dumps(list(
         params.listen if listen is None else listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(
@@ -154,22 +157,53 @@ class ZenohBridge(Node):
         self.exports = {topic: self.subscribe(topic, depth=100) for topic in export}
         self.imports = {topic: self.advertise(topic, latched=topic in latched)
                         for topic in import_}
-        self._publishers = {topic: self.session.declare_publisher(f"{self.prefix}/{topic}")
-                            for topic in export}
+        self.latched = set(latched)
         self._encoders: dict[str, TileEncoder] = {}
         self._decoders: dict[str, TileDecoder] = {}
         self._inbox: deque = deque()
-        self._subscribers = [
-            self.session.declare_subscriber(f"{self.prefix}/{topic}",
-                                            lambda sample, topic=topic: self._inbox.append(
-                                                (topic, sample)))
-            for topic in import_]
+        self._listeners: list = []
+        self._publishers = {topic: self._declare_publisher(topic) for topic in export}
+        self._subscribers = [self._declare_subscriber(topic) for topic in import_]
+        self._keyframe_due: dict[str, float] = {}
         self.sent: dict[str, int] = {}
         self.received: dict[str, int] = {}
         self.rejected: dict[str, int] = {}
 
+    def _declare_publisher(self, topic: str):
+        """Latched topics keep their last sample for late joiners (Zenoh's advanced
+        publisher cache); a grid's encoder starts over whenever a subscriber appears, so a
+        newcomer gets every tile, not just the next change."""
+        import zenoh.ext
+
+        key = f"{self.prefix}/{topic}"
+        if topic in self.latched and not topic.startswith("cspace/"):
+            return zenoh.ext.declare_advanced_publisher(
+                self.session, key, cache=zenoh.ext.CacheConfig(max_samples=1))
+        publisher = self.session.declare_publisher(key)
+        self._listeners.append(publisher.declare_matching_listener(
+            lambda status, topic=topic: status.matching and self._encoders.pop(topic, None)))
+        return publisher
+
+    def _declare_subscriber(self, topic: str):
+        import zenoh.ext
+
+        key = f"{self.prefix}/{topic}"
+
+        def deliver(sample, topic=topic):
+            self._inbox.append((topic, sample))
+
+        if topic in self.latched and not topic.startswith("cspace/"):
+            return zenoh.ext.declare_advanced_subscriber(
+                self.session, key, deliver, history=zenoh.ext.HistoryConfig(
+                    detect_late_publishers=True, max_samples=1))
+        return self.session.declare_subscriber(key, deliver)
+
     def _encode(self, topic: str, message: Any) -> tuple[str, bytes] | None:
         if isinstance(message, CSpaceGrid):
+            now = message.stamp
+            if now >= self._keyframe_due.get(topic, -math.inf):  # for a third joiner
+                self._keyframe_due[topic] = now + KEYFRAME_S
+                self._encoders.pop(topic, None)
             encoder = self._encoders.setdefault(
                 topic, TileEncoder(self.params.tile_size, self.params.compression_level))
             payload = encoder.encode(message)
@@ -214,6 +248,8 @@ class ZenohBridge(Node):
         return {t: (e.raw_bytes, e.sent_bytes) for t, e in self._encoders.items()}
 
     def close(self) -> None:
+        for listener in self._listeners:
+            listener.undeclare()
         for sub in self._subscribers:
             sub.undeclare()
         for pub in self._publishers.values():

@@ -74,3 +74,15 @@ def test_footprint_samples_cover_the_polygon():
     d = np.min(np.hypot(probe[:, None, 0] - pts[None, :, 0], probe[:, None, 1]
                         - pts[None, :, 1]), axis=1)
     assert d.max() <= 0.05
+
+
+def test_whole_cell_offsets_match_a_lookup_per_cell():
+    rng = np.random.default_rng(5)
+    base = grid(rng.integers(-1, 101, (40, 50)), res=0.05, ox=1.6, oy=-3.2)
+    for dc, dr, h, w in ((7, -4, 30, 20), (-60, 3, 10, 10), (-5, -6, 60, 70), (49, 39, 5, 5)):
+        other = grid(rng.integers(-1, 101, (h, w)), res=0.05, ox=1.6 + 0.05 * dc,
+                     oy=-3.2 + 0.05 * dr)
+        fused = fuse([base, other])
+        xs, ys = base.cell_center(*np.meshgrid(np.arange(50), np.arange(40)))
+        expected = np.maximum(base.cells, other.cost_at(xs, ys, outside=-1))
+        np.testing.assert_array_equal(fused.cells, expected)

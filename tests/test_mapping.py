@@ -260,13 +260,16 @@ def test_forgetting_decays_to_unknown():
     node.step(0.0)
     occupied = node.grid.occupied().sum()
     assert occupied > 100
-    params = node.mapper.params
-    # a wall at the clamp needs (hi - occupied_above) / decay seconds to fade
+    # nothing re-observed: one hit (0.85) stays above 0.5 for 0.35 / 0.05 = 7 s, then the
+    # wall is gone, and every cell is unknown once it reaches 0
     for k in range(1, 200):
         node.step(0.5 * k)
+        if k == 12:
+            assert node.grid.occupied().sum() == occupied
+        if k == 16:
+            assert node.grid.occupied().sum() == 0
     assert node.grid.occupied().sum() == 0
     assert not node.grid.known().any()
-    assert params.decay_per_s > 0
 
 
 def test_node_sends_a_full_map_when_the_grid_grows():

@@ -204,8 +204,9 @@ def test_empty_map_and_start_in_obstacle():
     bus, node, paths, statuses = _node()
     bus.publish("pose_actual", PoseEstimate(0.0, 5.0, 5.0, 0.0))
     bus.publish("pose_goal", PoseGoal(0.0, 1, (Goal(8.0, 5.0),)))
+    bus.publish("cspace/lidar", CSpaceGrid(0.0, RES, 0.0, 0.0, np.zeros((0, 0))))
     node.step(0.0)
-    assert statuses[-1].state == "no_map"
+    assert statuses[-1].state == "no_map" and node.rejected["cspace/lidar"] == 1
     occ = room()
     occ[90:110, 90:110] = True  # the robot got pushed into this box
     bus.publish("cspace/lidar", cspace(occ))
@@ -216,3 +217,100 @@ def test_empty_map_and_start_in_obstacle():
     bus.publish("crawler_des_state", CrawlerState(0.2, 1, 0, math.nan, 0, 0, 0, 0, 1, 0))
     node.step(0.2)
     assert node.rejected["crawler_des_state"] == 1
+
+
+SCENE = """
+name: wall_appears
+bounds: [0.0, 0.0, 14.0, 10.0]
+walls:
+  - {start: [0.0, 0.0], end: [14.0, 0.0], thickness_m: 0.1}
+  - {start: [14.0, 0.0], end: [14.0, 10.0], thickness_m: 0.1}
+  - {start: [14.0, 10.0], end: [0.0, 10.0], thickness_m: 0.1}
+  - {start: [0.0, 10.0], end: [0.0, 0.0], thickness_m: 0.1}
+boxes:
+  - {x: 4.0, y: 7.0, size: [1.0, 1.0]}
+dynamic:
+  - {shape: box, x: 7.0, y: 4.0, size: [0.4, 5.0], appear_s: 5.0}
+start: {x: 1.5, y: 4.0, psi: 0.0}
+"""
+
+
+def test_simulated_wall_appearing_world_truth():
+    """In a simulated world, a wall appears across the path: the replan after that one map
+    update avoids it, checked against the world's true geometry with the real footprint."""
+    from perception.inflation import CostModel, inflate
+    from robot_io.sim.world import world_from_text
+
+    world = world_from_text(SCENE)
+    model = CostModel(RES, PROFILE.inscribed_radius_m, 0.3, 10.0)
+
+    def cspace_at(t):
+        occ = world.occupancy(RES, t)
+        cells = inflate(occ.cells >= 100, np.ones(occ.cells.shape, bool), model)
+        return CSpaceGrid(t, RES, occ.origin_x, occ.origin_y, cells)
+
+    bus, node, paths, statuses = _node()
+    bus.publish("pose_actual", PoseEstimate(0.0, 1.5, 4.0, 0.0))
+    bus.publish("cspace/lidar", cspace_at(0.0))
+    bus.publish("pose_goal", PoseGoal(0.0, 1, (Goal(12.0, 4.0, 0.0),)))
+    node.step(0.0)
+
+    def true_collisions(segs, t):
+        poses, _ = sg.sample_path(segs, RES / 2, radius_m=PROFILE.circumscribed_radius_m)
+        return sum(world.collides_pose(PROFILE.footprint, *p, t) for p in poses)
+
+    assert statuses[-1].state == "ok" and true_collisions(paths[-1].segments, 0.0) == 0
+    assert true_collisions(paths[-1].segments, 6.0) > 0  # the wall will cut this path
+    bus.publish("cspace/lidar", cspace_at(6.0))
+    node.step(6.0)
+    assert len(paths) == 2 and node.plans["blocked"] == 1 and statuses[-1].state == "ok"
+    assert true_collisions(paths[-1].segments, 6.0) == 0
+    end = sg.end_pose(paths[-1].segments[-1])
+    assert math.hypot(end[0] - 12.0, end[1] - 4.0) < 1e-6 and abs(end[2]) < 1e-6
+
+
+def test_goal_change_while_moving_keeps_the_braking_distance():
+    bus, node, paths, statuses = _node()
+    bus.publish("pose_actual", PoseEstimate(0.0, 1.5, 5.0, 0.0))
+    bus.publish("cspace/lidar", cspace(room()))
+    bus.publish("pose_goal", PoseGoal(0.0, 1, (Goal(8.5, 5.0),)))
+    node.step(0.0)
+    first = paths[-1].segments
+    i, s = sg.nearest_location(first, 4.0, 5.0, 0.0)
+    x, y, psi = sg.pose_at(first[i], s)
+    bus.publish("crawler_des_state", CrawlerState(0.1, paths[-1].path_id, i, s, x, y, psi,
+                                                  0.0, first[i].seg_type, 0.8))
+    bus.publish("pose_goal", PoseGoal(0.1, 2, (Goal(5.0, 8.5, math.pi),)))
+    node.step(0.1)
+    assert node.plans["goal"] == 2 and paths[-1].goal_id == 2
+    new = sg.from_path_list(paths[-1])
+    braking = 0.8 ** 2 / (2 * PROFILE.max_decel_mps2)
+    start = sg.start_pose(new[0])
+    assert math.hypot(start[0] - x, start[1] - y) < 1e-9
+    assert new[0].seg_type == SegType.LINE and new[0].length == pytest.approx(braking)
+    assert math.isinf(node.core.first_blocked_m(cspace(room()), new))
+    end = sg.end_pose(new[-1])
+    assert math.hypot(end[0] - 5.0, end[1] - 8.5) < 1e-6
+
+
+def test_blocked_new_goal_stops_the_robot_instead_of_driving_on():
+    bus, node, paths, statuses = _node()
+    occ = room()
+    occ[90:110, 90:110] = True
+    bus.publish("pose_actual", PoseEstimate(0.0, 1.5, 2.0, 0.0))
+    bus.publish("cspace/lidar", cspace(occ))
+    bus.publish("pose_goal", PoseGoal(0.0, 1, (Goal(8.5, 2.0),)))
+    node.step(0.0)
+    first = paths[-1].segments
+    i, s = sg.nearest_location(first, 3.0, 2.0, 0.0)
+    x, y, psi = sg.pose_at(first[i], s)
+    bus.publish("crawler_des_state", CrawlerState(0.1, paths[-1].path_id, i, s, x, y, psi,
+                                                  0.0, first[i].seg_type, 0.5))
+    bus.publish("pose_goal", PoseGoal(0.1, 2, (Goal(5.0, 5.0),)))  # inside the box
+    node.step(0.1)
+    assert statuses[-1].state == "goal_blocked" and len(paths) == 2
+    stop = sg.from_path_list(paths[-1])
+    # brake along the current line for v^2 / 2a, then hold there
+    assert [seg.seg_type for seg in stop] == [SegType.LINE, SegType.SPIN_IN_PLACE]
+    assert stop[0].length == pytest.approx(0.5 ** 2 / (2 * PROFILE.max_decel_mps2))
+    assert stop[1].length == 0.0

@@ -1,8 +1,9 @@
 """Detectors on real IGVC frames, and the ``optctl vision`` command.
 
-The reference boxes and line polylines below were drawn by hand on the frames (pixel
-coordinates, 1024x768) after looking at them: every orange/white barrel of the
-foreground (at least a tenth of the image tall) and the painted lines on the ground.
+References (pixel coordinates, 1024x768): the barrel boxes list every orange/white barrel
+of the foreground (at least a tenth of the image tall); each box was checked by eye on the
+overlay to hold exactly that one barrel, tight. The line polylines were traced by hand
+over a pixel grid along the painted lines on the ground.
 """
 
 from __future__ import annotations

@@ -120,42 +120,60 @@ def main(args) -> int:
         lines.append(f"  {k} ({unit}, segments {m.first_segment}.."
                      f"{m.first_segment + m.segment_count - 1}): {spans}")
     if args.plot:
-        _plot(args.plot, ours, ramp)
+        _plot(args.plot, segments, ours, ramp, limits)
         lines.append(f"plot written to {args.plot}")
     emit(figures, args.json, text="\n".join(lines))
     return 0
 
 
-def _plot(path: str, ours, ramp) -> None:
+def _plot(path: str, segments, ours, ramp, limits) -> None:
+    """Speed and spin against path position (with their limits and the simple ramp) and
+    against time. Spin on lines and arcs is curvature x speed; on spins it is the profile."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, (ax_s, ax_t) = plt.subplots(2, 1, figsize=(10, 7))
+    from optctl.messages import SegType
+
+    fig, (ax_v, ax_w, ax_t) = plt.subplots(3, 1, figsize=(10, 9))
     offset, t0 = 0.0, 0.0
+    first = True
     for m, r in zip(ours.motions, ramp.motions, strict=True):
-        s = np.linspace(0.0, m.length, max(2, int(m.length / 0.01)))
+        s = np.linspace(0.0, m.length, max(2, int(m.length / 0.005)))
+        j = np.clip(np.searchsorted(m.knots, s, side="right") - 1, 0, m.segment_count - 1)
+        segs = [segments[m.first_segment + k] for k in j]
         v, vr = m.speed_at(s), r.speed_at(s)
-        cap = m.cap[np.clip(np.searchsorted(m.knots, s, side="right") - 1, 0,
-                            m.segment_count - 1)]
-        label = "spin (rad/s)" if m.is_spin else "speed (m/s)"
-        ax_s.plot(offset + s, v, label=f"ours: {label}")
-        ax_s.plot(offset + s, vr, "--", label=f"simple ramp: {label}")
-        ax_s.plot(offset + s, cap, ":", label=f"limit: {label}")
+        x = offset + s
+        if m.is_spin:
+            spin, spin_r, speed, speed_r = v, vr, 0 * v, 0 * v
+        else:
+            kappa = np.array([abs(g.curvature) if g.seg_type == SegType.ARC else 0.0
+                              for g in segs])
+            spin, spin_r, speed, speed_r = kappa * v, kappa * vr, v, vr
+            ax_v.plot(x, m.cap[j], ":", color="gray", label="speed cap" if first else None)
+        spin_cap = [min(g.max_spin, limits.max_spin_radps) for g in segs]
+        ax_v.plot(x, speed, color="C0", label="ours" if first else None)
+        ax_v.plot(x, speed_r, "--", color="C1", label="simple ramp" if first else None)
+        ax_w.plot(x, spin, color="C0", label="ours" if first else None)
+        ax_w.plot(x, spin_r, "--", color="C1", label="simple ramp" if first else None)
+        ax_w.plot(x, spin_cap, ":", color="gray", label="spin limit" if first else None)
         dt = np.diff(s) * 2 / np.maximum(v[1:] + v[:-1], 1e-9)
         t = t0 + np.concatenate([[0.0], np.cumsum(dt)])
-        ax_t.plot(t, v, label=label)
+        ax_t.plot(t, speed, color="C0", label="speed (m/s)" if first else None)
+        ax_t.plot(t, spin, color="C2", label="spin (rad/s)" if first else None)
         offset += m.length
         t0 = float(t[-1])
-    ax_s.set_xlabel("path position (m; rad on spins)")
+        first = False
+    ax_v.set_ylabel("speed (m/s)")
+    ax_w.set_ylabel("spin (rad/s)")
+    ax_w.set_xlabel("path position (m; radians on spins)")
     ax_t.set_xlabel("time (s)")
-    for ax in (ax_s, ax_t):
-        ax.set_ylabel("speed / spin")
-        handles, labels = ax.get_legend_handles_labels()
-        unique = dict(zip(labels, handles, strict=True))
-        ax.legend(unique.values(), unique.keys(), fontsize=7)
+    ax_t.set_ylabel("speed, spin")
+    for ax in (ax_v, ax_w, ax_t):
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -1,13 +1,14 @@
 """The simulated camera: the simulator's world rendered through the calibrated pinhole model.
 
 Every pixel's ray (undistorted through the same calibration the vision mapper uses) is
-computed once in ``base_link``; a frame rotates the rays to the robot's true pose and
-intersects them, vectorised, with the ground plane (grass, white painted lines from a
-1 cm ground texture), the barrels (vertical cylinders with a top cap, orange-and-white
-striped or plain), walls and boxes (vertical prisms, slab test) and otherwise shows the sky.
-Solids are intersected only inside the pixel box their projection covers, so a 640x480
-frame takes a few milliseconds. The result is exact to the pixel, which is what lets the
-vision mapper be tested against the world's true geometry.
+computed once in ``base_link``, and so is its ground point: a frame moves those to the
+robot's true pose and samples a 2 cm ground texture (grass, white painted lines), then
+intersects the rays, vectorised, with the barrels (vertical cylinders with a top cap,
+orange-and-white striped or plain) and the walls and boxes (vertical prisms, slab test);
+what is left is sky. Solids outside the field of view are culled and the others are
+intersected only inside the pixel box their projection covers, so a 640x480 frame costs
+about 20 ms of CPU. Barrels are exact to the pixel and lines to the texel, which is what
+lets the vision mapper be tested against the world's true geometry.
 """
 
 from __future__ import annotations
