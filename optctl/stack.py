@@ -12,7 +12,7 @@ import math
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TextIO
 
 from optctl.bus import Bus
@@ -22,6 +22,7 @@ from optctl.messages import (
     CrawlerState,
     GroundTruth,
     PathList,
+    PoseEstimate,
     PoseGoal,
     SegType,
     Status,
@@ -118,9 +119,11 @@ class RunMonitor:
     current_goal: PoseGoal | None = None
     stopped_since_s: float | None = None
     partial_stall_s: float = 8.0
+    has_truth: bool = False
 
     def attach(self, bus: Bus) -> RunMonitor:
         bus.on("sim/ground_truth", self._truth)
+        bus.on("pose_actual", self._pose)
         bus.on("crawler_des_state", self._crawler)
         bus.on("pose_goal", self._goal)
         bus.on("path_list", self._path)
@@ -130,6 +133,10 @@ class RunMonitor:
         return self
 
     def _truth(self, truth: GroundTruth) -> None:
+        self.has_truth = True
+        self._observe(truth)
+
+    def _observe(self, truth: GroundTruth) -> None:
         if truth.collided and not (self.truth is not None and self.truth.collided):
             self.collisions += 1
         self.truth = truth
@@ -138,6 +145,12 @@ class RunMonitor:
             self.stopped_since_s = None
         elif self.stopped_since_s is None:
             self.stopped_since_s = truth.stamp
+
+    def _pose(self, pose: PoseEstimate) -> None:
+        """Without a simulator (replay, hardware) the estimate stands in for the truth."""
+        if not self.has_truth and pose.is_finite:
+            self._observe(GroundTruth(pose.stamp, pose.x, pose.y, pose.psi, pose.speed,
+                                      pose.spin))
 
     def _crawler(self, state: CrawlerState) -> None:
         self.crawler = state
@@ -247,8 +260,6 @@ def placed_in(config: Config, start) -> Config:
     set down at a surveyed start) and uses the simulated GPS's datum, unless the user's
     config already says otherwise.
     """
-    from dataclasses import replace
-
     estimator, gps = config.pose_estimator, config.sim.gps
     if estimator.datum_latitude_deg is None or estimator.datum_longitude_deg is None:
         estimator = replace(estimator, datum_latitude_deg=gps.datum_latitude_deg,
@@ -265,22 +276,34 @@ def placed_in(config: Config, start) -> Config:
 
 def build_stack(config: Config, world, goals: Sequence, start, options: StackOptions,
                 node_names: Sequence[str] = STACK_NODES, bus: Bus | None = None) -> Stack:
-    from robot_io.sim.simulation import build_simulation
+    from robot_io.drivers import backend_kind, build_drivers
 
-    simulation = build_simulation(world, config, options.seed, start)
-    s = simulation.robot.state
-    config = placed_in(config, s)
+    kind = backend_kind(config)
+    simulation = None
+    if kind == "sim":
+        from robot_io.sim.simulation import SENSORS, build_simulation
+
+        backends = {"lidar": config.drivers.lidar, "odometry": config.drivers.odometry,
+                    "gps": config.drivers.gps, "sonar": config.drivers.sonar}
+        simulation = build_simulation(world, config, options.seed, start, sensors=tuple(
+            name for name in SENSORS if backends[name] == "sim"))
+        config = placed_in(config, simulation.robot.state)
+        drivers = simulation.nodes
+    else:
+        drivers = build_drivers(config, world, options.seed)
     bus = bus or Bus()
-    executor = (RealTimeExecutor(bus=bus, epoch_s=options.epoch_s) if options.realtime
+    realtime = options.realtime or kind == "hardware"
+    executor = (RealTimeExecutor(bus=bus, epoch_s=options.epoch_s) if realtime
                 else SimExecutor(bus=bus))
     monitor = RunMonitor(goal_count=len(goals)).attach(bus)
     stack = Stack(executor, simulation, monitor, {})
-    for node in simulation.nodes:
+    for node in drivers:
         executor.add(node)
-    if options.vision and "vision_mapper" in node_names:
+    if simulation is not None and options.vision and "vision_mapper" in node_names:
         from robot_io.sim.camera import SimCamera
 
-        executor.add(SimCamera(config.camera, config.robot, world, simulation.robot,
+        camera = replace(config.camera, rate_hz=config.sim.camera_rate_hz)
+        executor.add(SimCamera(camera, config.robot, world, simulation.robot,
                                seed=options.seed))
     mission = mission_of(goals)
     for name in STACK_NODES:
@@ -345,7 +368,8 @@ def summarize(stack: Stack, config: Config, sim_time_s: float, wall_s: float) ->
     return {
         "goals": monitor.goal_count,
         "reached": monitor.reached,
-        "collisions": max(monitor.collisions, stack.simulation.collisions),
+        "collisions": (None if stack.simulation is None
+                       else max(monitor.collisions, stack.simulation.collisions)),
         "sim_time_s": round(sim_time_s, 3),
         "wall_time_s": round(wall_s, 3),
         "real_time_factor": round(sim_time_s / wall_s, 2) if wall_s > 0 else None,

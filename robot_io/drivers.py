@@ -39,8 +39,8 @@ def laser_log_format(path: str | Path, declared: str = "auto") -> str:
                     "drivers.replay_format (urg04lx or carmen)")
 
 
-def build_drivers(config: Config, world=None, seed: int = 0) -> list[Node]:
-    """The driver nodes ``config.drivers`` asks for; ``world`` is needed by ``sim`` only."""
+def backend_kind(config: Config) -> str:
+    """``sim``, ``replay``, ``hardware`` or ``none``: the one kind the sensors use."""
     d = config.drivers
     backends = {"lidar": d.lidar, "odometry": d.odometry, "gps": d.gps, "sonar": d.sonar}
     kinds = {kind for kind in backends.values() if kind != "none"}
@@ -48,7 +48,12 @@ def build_drivers(config: Config, world=None, seed: int = 0) -> list[Node]:
         chosen = ", ".join(f"{name}={kind}" for name, kind in backends.items())
         raise UserError(f"drivers: backends of different kinds cannot be mixed ({chosen}); "
                         "use one of sim, replay or hardware (or none)")
-    kind = kinds.pop() if kinds else "none"
+    return kinds.pop() if kinds else "none"
+
+
+def build_drivers(config: Config, world=None, seed: int = 0) -> list[Node]:
+    """The driver nodes ``config.drivers`` asks for; ``world`` is needed by ``sim`` only."""
+    kind = backend_kind(config)
     nodes: list[Node] = []
     try:
         _build(config, kind, world, seed, nodes)

@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from planning.grid_search import (GridSearch, line_cost, polyline_collisions,
-                                  weights_from_blocked)
+from planning.grid_search import GridSearch, line_cost, polyline_collisions, weights_from_blocked
 
 
 def _blocked(cells, shape=(4, 4)):
@@ -37,11 +36,12 @@ def test_lines_near_corners_and_through_cells():
     w = weights_from_blocked(b)
     assert line_cost(w, 0.5, 0.5, 3.5, 0.5) == 1.0  # along row 0: clear
     assert line_cost(w, 0.5, 0.5, 3.5, 2.5) == np.inf  # crosses cell (1, 1)
-    # passes 0.1 cell below the blocked cell's corner (2, 1): clear, and the sampler agrees
-    assert line_cost(w, 0.5, 0.5, 3.5, 1.4 * 3 / 2.5 - 0.7) < np.inf
-    assert line_cost(w, 0.5, 0.5, 3.2, 0.9 + 0.5) < np.inf or True
-    pts = np.array([[0.5, 0.5], [3.5, 0.5 + 3.0 * 0.4 / 1.5]])
-    assert (line_cost(w, *pts[0], *pts[1]) < np.inf) == (polyline_collisions(b, pts) == 0)
+    # 0.1 cell below the blocked cell's corner (2, 1): clear; exactly through it: a hit
+    near = np.array([[0.5, 0.5], [3.5, 0.5 + 3.0 * 0.4 / 1.5]])
+    through = np.array([[0.5, 0.5], [3.5, 0.5 + 3.0 * 0.5 / 1.5]])
+    assert line_cost(w, *near[0], *near[1]) == 1.0 and polyline_collisions(b, near) == 0
+    assert line_cost(w, *through[0], *through[1]) == np.inf
+    assert polyline_collisions(b, through) == 1
 
 
 def test_search_is_octile_optimal_and_pulled_shorter():

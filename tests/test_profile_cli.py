@@ -15,7 +15,7 @@ def test_profile_yaml_reports_times_and_ramp_violations(tmp_path, capsys):
     figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert abs(figures["toppra_time_s"] / figures["time_s"] - 1) < 5e-3
     assert figures["ramp_time_s"] < figures["time_s"]  # it ignores the arc's limits...
-    assert figures["limit_violations_ramp"]["lateral_accel_ratio"] > 0.5  # ...and breaks them
+    assert figures["limit_violations_ramp"]["lateral_accel"] > 0.5  # ...and breaks them
     assert plot.stat().st_size > 1000
 
 

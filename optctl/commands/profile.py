@@ -106,12 +106,14 @@ def main(args) -> int:
         "time_s": ours.time_s(),
         "toppra_time_s": toppra_time_s(segments, limits),
         "ramp_time_s": ramp.time_s(),
-        "limit_violations_ramp": {k: max(v - 1.0, 0.0) for k, v in violations.items()},
+        # fraction by which the simple ramp exceeds each limit (0: within it)
+        "limit_violations_ramp": {k.removesuffix("_ratio"): max(v - 1.0, 0.0)
+                                  for k, v in violations.items()},
     }
     lines = [table({k: v for k, v in figures.items() if k != "limit_violations_ramp"},
                    "speed profile")]
     lines.append("simple ramp exceeds (fraction over the limit): " + ", ".join(
-        f"{k.removesuffix('_ratio')} {v:.3g}" for k, v in
+        f"{k} {v:.3g}" for k, v in
         figures["limit_violations_ramp"].items()))
     lines.append("active limits (motion: from..to what):")
     for k, m in enumerate(ours.motions):
