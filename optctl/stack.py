@@ -75,7 +75,8 @@ def build_node(name: str, config: Config, *, mission=None) -> Node:
     if name == "steering":
         from optctl.steering import Steering
 
-        return Steering(config.steering, robot)
+        return Steering(config.steering, robot,
+                        profile_fraction=config.speed_profiler.authority_fraction)
     raise UserError(f"unknown node {name!r} (nodes: {', '.join(STACK_NODES)})")
 
 
