@@ -23,11 +23,12 @@ from optctl.bus import Bus
 from optctl.crawler import PathCrawler
 from optctl.messages import CSpaceGrid, PathList, PoseEstimate, SegType
 from optctl.output import emit, table
-from optctl.params import Config
+from optctl.params import Config, RobotProfile
 from optctl.profile import Limits, braking_distance, grid_time_s, plan
 from optctl.speed_profiler import SpeedProfiler
 from optctl.steering import Steering
 from perception.fusion import footprint_cost, footprint_samples
+from perception.inflation import CostModel, inflate
 from planning import segments as geometry
 
 DT = 0.02
@@ -303,8 +304,10 @@ def _disc_grid(cx: float, cy: float, radius: float, res: float = 0.05) -> CSpace
     xs = origin_x + (np.arange(cols) + 0.5) * res
     ys = origin_y + (np.arange(rows) + 0.5) * res
     inside = (xs[None, :] - cx) ** 2 + (ys[:, None] - cy) ** 2 <= (radius + res / 2) ** 2
-    return CSpaceGrid(0.0, res, origin_x, origin_y, np.where(inside, 100, 0).astype(np.int8),
-                      source="bench")
+    # published as a mapper would: the C-space, inflated by the robot's inscribed radius
+    model = CostModel(res, RobotProfile().inscribed_radius_m, 0.3, 10.0)
+    return CSpaceGrid(0.0, res, origin_x, origin_y,
+                      inflate(inside, np.ones_like(inside), model), source="bench")
 
 
 # --------------------------------------------------------------------------- cvxpy peer

@@ -243,6 +243,8 @@ class SonarMapperParams:
     grid: GridParams = param(default_factory=GridParams)
     beam_width_rad: float = param(0.4, lo=0.0, hi=math.pi, open_lo=True)
     range_uncertainty_m: float = param(0.05, lo=0.0, hi=5.0)
+    target_width_m: float = param(0.3, lo=0.01, hi=10.0,
+                                  doc="width of what one echo is taken to come from")
     log_odds_hit: float = param(0.3, lo=0.0, hi=10.0,
                                 doc="on the cone's axis; less toward its edges")
     log_odds_miss: float = param(-0.3, lo=-10.0, hi=0.0)

@@ -38,8 +38,9 @@ from optctl.messages import (
 from optctl.node import Node
 from optctl.params import RobotProfile, SpeedProfilerParams
 from optctl.profile import Limits, Plan, braking_distance, plan
-from perception.fusion import footprint_cost, footprint_samples, fuse
+from perception.fusion import MapFusion
 from planning import segments as geometry
+from planning.footprint import FootprintChecker
 
 CSPACE_TOPICS = ("cspace/lidar", "cspace/sonar", "cspace/vision")
 
@@ -144,14 +145,16 @@ class SpeedFollower:
 
 
 class PathChecker:
-    """First blocked place along a stretch of path, with the robot's real footprint."""
+    """First blocked place along a stretch of path, with the robot's real footprint.
 
-    def __init__(self, footprint, blocked_cost: int, unknown_cost: int):
-        self.footprint = footprint
-        self.blocked_cost = blocked_cost
-        self.unknown_cost = unknown_cost
-        self.radius = max(math.hypot(x, y) for x, y in footprint)
-        self._samples: dict[float, np.ndarray] = {}
+    The check is the planner's own (:class:`planning.footprint.FootprintChecker`), so the
+    profiler never stops for a place the planner considers free, or the reverse.
+    """
+
+    def __init__(self, profile: RobotProfile, blocked_cost: int, unknown_cost: int):
+        self.footprint = FootprintChecker.from_profile(
+            profile, lethal_cost=blocked_cost, unknown_is_free=unknown_cost < blocked_cost)
+        self.radius = self.footprint.circumscribed_radius_m
 
     def first_blocked(self, grid: CSpaceGrid, segments: Sequence[PathSegment],
                       pieces: Sequence[tuple[int, float, float, float]]) -> float | None:
@@ -159,21 +162,16 @@ class PathChecker:
 
         ``pieces`` are (segment index, s from, s to, local position of s = 0) in order.
         """
-        res = grid.resolution_m
-        if res not in self._samples:
-            self._samples[res] = footprint_samples(self.footprint, res)
-        samples = self._samples[res]
+        step = grid.resolution_m / 2  # the checker's spacing for a continuous motion
         for index, s_from, s_to, base in pieces:
             seg = segments[index]
             if s_to < s_from:
                 continue
             scale = self.radius if seg.seg_type == SegType.SPIN_IN_PLACE else 1.0
-            n = max(1, math.ceil((s_to - s_from) * scale / res))
+            n = max(1, math.ceil((s_to - s_from) * scale / step))
             s = np.linspace(s_from, s_to, n + 1)
             poses = np.column_stack(geometry.pose_at(seg, s))
-            cost = footprint_cost(grid, poses, samples, outside=self.unknown_cost)
-            cost = np.where(cost < 0, self.unknown_cost, cost)
-            hit = np.flatnonzero(cost >= self.blocked_cost)
+            hit = np.flatnonzero(self.footprint.hits(grid, poses, first_only=True))
             if hit.size:
                 return base + float(s[hit[0]])
         return None
@@ -194,11 +192,11 @@ class SpeedProfiler(Node):
         self.state_in = self.subscribe(state_topic)
         self.path_in = self.subscribe(path_topic, depth=4)
         self.maps_in = [self.subscribe(t) for t in cspace_topics]
+        self.fusion = MapFusion(unknown_cost=-1)
         self.speed_out = self.advertise(speed_topic)
         self.status_out = self.advertise(status_topic)
         self.follower = SpeedFollower(self.limits, 1.0 / params.rate_hz)
-        self.checker = PathChecker(profile.footprint, params.blocked_cost,
-                                   params.unknown_cost)
+        self.checker = PathChecker(profile, params.blocked_cost, params.unknown_cost)
         self.path_id = -1
         self.rejected = {"path": 0, "empty_path": 0, "state": 0}
         self.stops = 0
@@ -244,8 +242,7 @@ class SpeedProfiler(Node):
         return self.follower.locate(index, s)
 
     def _check_maps(self, motion: int, position: float) -> float | None:
-        grids = [sub.latest() for sub in self.maps_in]
-        grid = fuse(grids, unknown_cost=-1)
+        grid = self.fusion(sub.latest() for sub in self.maps_in)
         if grid is None:
             return None
         f = self.follower

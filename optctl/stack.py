@@ -174,11 +174,9 @@ class RunMonitor:
             record.final_path = path
 
     def _goal_status(self, status: Status) -> None:
-        counters = dict(status.counters)
-        reached = counters.get("reached", self.reached)
-        if reached > self.reached and self.current_goal is not None:
-            record = self.goals.get(self.current_goal.goal_id)
-            if record is not None and record.reached_s is None:
+        reached = dict(status.counters).get("reached", self.reached)
+        for record in self.goals.values():  # sub-goals 0 .. reached-1 are behind us
+            if record.index < reached and record.reached_s is None:
                 record.reached_s = status.stamp
         self.reached = reached
         self.done = status.state == "done"

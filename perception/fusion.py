@@ -38,6 +38,27 @@ def fuse(grids: Iterable[CSpaceGrid | None], unknown_cost: int = -1) -> CSpaceGr
                       fused.astype(np.int8), source="fused")
 
 
+class MapFusion:
+    """``fuse`` for a node that asks every cycle: recomputed only when an input changed.
+
+    Messages are immutable, so the identity of the input grids says whether anything
+    changed; the inputs are held so their identities cannot be reused.
+    """
+
+    def __init__(self, unknown_cost: int = -1):
+        self.unknown_cost = unknown_cost
+        self._inputs: tuple = ()
+        self._fused: CSpaceGrid | None = None
+
+    def __call__(self, grids: Iterable[CSpaceGrid | None]) -> CSpaceGrid | None:
+        grids = tuple(grids)
+        if len(grids) != len(self._inputs) or any(
+                a is not b for a, b in zip(grids, self._inputs, strict=True)):
+            self._inputs = grids
+            self._fused = fuse(grids, self.unknown_cost)
+        return self._fused
+
+
 def _unknown_as(cells: np.ndarray, unknown_cost: int) -> np.ndarray:
     if unknown_cost == -1:
         return cells

@@ -4,7 +4,8 @@ The classic cone model (Moravec & Elfes 1985): a ping of range ``r`` from a sona
 width ``beam_width_rad`` says the cone is free out to ``r - range_uncertainty_m`` and that
 something lies on the arc ``|d - r| <= range_uncertainty_m``, somewhere across the cone.
 Updates are weighted by ``1 - (bearing / half_width)^2``, so the cone's axis counts fully and
-its edges little. A reading at or beyond ``range_max`` (no echo) clears the cone only.
+its edges little; the arc's evidence is spread over it (one ``target_width_m`` target's
+worth), so a wide arc at long range cannot paint a wall where there is one small object. A reading at or beyond ``range_max`` (no echo) clears the cone only.
 Each sonar's mount comes from ``RobotProfile.sonar_mounts``, in the order of the ranges.
 Same grid, C-space and publication as the LIDAR mapper (:mod:`perception.mapper_base`).
 """
@@ -71,7 +72,13 @@ class SonarMapper:
         fr, fc = np.nonzero(free)
         out_rows = np.concatenate((ar + r0, fr + r0))
         out_cols = np.concatenate((ac + c0, fc + c0))
-        deltas = np.concatenate((p.log_odds_hit * weight[ar, ac],
+        hit_weight = weight[ar, ac]
+        # the echo came from somewhere on the arc, not from all of it: spread one target's
+        # worth of evidence over the arc, so only cells that several pings agree on (seen
+        # from different places) become occupied, and phantom arc cells clear
+        target_cells = p.target_width_m / res
+        spread = min(1.0, target_cells / hit_weight.sum()) if hit_weight.size else 1.0
+        deltas = np.concatenate((p.log_odds_hit * spread * hit_weight,
                                  p.log_odds_miss * weight[fr, fc]))
         return out_rows, out_cols, deltas, len(ar)
 

@@ -588,23 +588,26 @@ def polyline_collisions(blocked: np.ndarray, points: np.ndarray, step: float = 4
     ``step`` must stay below ``CORNER_EPS_CELLS`` so every cell the planner's walk treats
     as crossed gets a sample.
     """
+    points = np.asarray(points, dtype=float)
+    if len(points) < 2:
+        return 0
     rows, cols = blocked.shape
-    bad = 0
-    for (x0, y0), (x1, y1) in zip(points[:-1], points[1:], strict=True):
-        n = max(2, int(math.ceil(math.hypot(x1 - x0, y1 - y0) / step)) + 1)
-        t = np.linspace(0.0, 1.0, n)
-        c = np.floor(x0 + t * (x1 - x0)).astype(np.int64)
-        r = np.floor(y0 + t * (y1 - y0)).astype(np.int64)
-        if c.min() < 0 or r.min() < 0 or c.max() >= cols or r.max() >= rows:
-            bad += 1
-            continue
-        hit = blocked[r, c].any()
-        diag = (np.diff(c) != 0) & (np.diff(r) != 0)
-        if diag.any():
-            i = np.nonzero(diag)[0]
-            hit |= blocked[r[i], c[i + 1]].any() or blocked[r[i + 1], c[i]].any()
-        bad += bool(hit)
-    return bad
+    p0, d = points[:-1], np.diff(points, axis=0)
+    n = np.maximum(2, np.ceil(np.hypot(d[:, 0], d[:, 1]) / step).astype(np.int64) + 1)
+    edge = np.repeat(np.arange(len(n)), n)
+    first = np.repeat(np.cumsum(n) - n, n)
+    t = (np.arange(len(edge)) - first) / np.repeat(n - 1, n)
+    c = np.floor(p0[edge, 0] + t * d[edge, 0]).astype(np.int64)
+    r = np.floor(p0[edge, 1] + t * d[edge, 1]).astype(np.int64)
+    outside = (c < 0) | (r < 0) | (c >= cols) | (r >= rows)
+    bad = np.zeros(len(n), dtype=bool)
+    bad[edge[outside]] = True
+    c, r = np.clip(c, 0, cols - 1), np.clip(r, 0, rows - 1)
+    bad[edge[blocked[r, c]]] = True
+    i = np.flatnonzero((np.diff(c) != 0) & (np.diff(r) != 0) & (edge[1:] == edge[:-1]))
+    corner = blocked[r[i], c[i + 1]] | blocked[r[i + 1], c[i]]
+    bad[edge[i[corner]]] = True
+    return int(bad.sum())
 
 
 @nb.njit(cache=True)

@@ -27,11 +27,12 @@ from optctl.messages import (
 )
 from optctl.node import Node
 from optctl.params import PlannerParams, RobotProfile
-from perception.fusion import footprint_samples, fuse
+from perception.fusion import fuse
 from planning import segments as sg
 from planning.bug import follow_boundary
 from planning.fitting import arc_limits, fit_segments
-from planning.grid_search import GridSearch, disk_offsets, footprint_hits, line_cost
+from planning.footprint import FootprintChecker
+from planning.grid_search import GridSearch, line_cost
 
 
 @dataclass(frozen=True)
@@ -69,8 +70,8 @@ class GridPlanner:
         self.profile = profile
         self.limits = sg.SegmentLimits.from_profile(profile)
         self._search: GridSearch | None = None
-        self._samples: dict = {}
-        self._lethal: tuple[CSpaceGrid, np.ndarray, np.ndarray] | None = None
+        self.checker = FootprintChecker.from_profile(profile, params.lethal_cost,
+                                                     params.unknown_is_free)
         self._clear: tuple[CSpaceGrid, np.ndarray] | None = None
 
     # -- maps ---------------------------------------------------------------------------
@@ -82,37 +83,6 @@ class GridPlanner:
         lut[costs] = 1.0 + self.params.cost_weight * costs / 100.0
         lut[255] = 1.0 if self.params.unknown_is_free else np.inf  # -1 as uint8
         return lut[grid.cells.view(np.uint8)]
-
-    def samples(self, grid: CSpaceGrid) -> tuple[np.ndarray, np.ndarray]:
-        """The footprint's perimeter sampled at a cell (the obstacles behind the maps are
-        whole cells), and the whole polygon at half a cell."""
-        key = grid.resolution_m
-        if key not in self._samples:
-            polygon = np.asarray(self.profile.footprint, dtype=float)
-            edges = []
-            for a, b in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
-                n = max(1, int(np.ceil(np.linalg.norm(b - a) / key)))
-                edges.append(a + (np.arange(n)[:, None] / n) * (b - a))
-            self._samples[key] = (np.concatenate(edges),
-                                  footprint_samples(self.profile.footprint, key / 2))
-        return self._samples[key]
-
-    def _disk(self, res: float) -> np.ndarray:
-        key = ("disk", res)
-        if key not in self._samples:
-            self._samples[key] = disk_offsets(self.profile.inscribed_radius_m / res - 0.5)
-        return self._samples[key]
-
-    def lethal(self, grid: CSpaceGrid) -> np.ndarray:
-        """uint8 mask of the cells the robot's centre may not enter; cached per map."""
-        if self._lethal is None or self._lethal[0] is not grid:
-            cells = grid.cells.astype(np.int16)
-            mask = cells >= self.params.lethal_cost
-            if not self.params.unknown_is_free:
-                mask |= cells < 0
-            self._lethal = (grid, np.ascontiguousarray(mask.view(np.uint8)),
-                            np.zeros(mask.shape, dtype=np.int8))
-        return self._lethal[1]
 
     def _clearance(self, grid: CSpaceGrid, w: np.ndarray) -> np.ndarray:
         """Metres from every cell centre to the nearest blocked cell; cached per map."""
@@ -143,33 +113,9 @@ class GridPlanner:
             out[r0:r1, c0:c1] = w[r0:r1, c0:c1]
         return out
 
-    def blocked_at(self, grid: CSpaceGrid, segments: Sequence[PathSegment],
-                   first_only: bool = False):
-        """Mask of the samples (<= half a cell apart, spins swept at the footprint's corners)
-        of a path where the footprint meets an obstacle, and the sampled poses."""
-        radius = max(self.profile.circumscribed_radius_m, 1e-3)
-        poses, _ = sg.sample_path(segments, grid.resolution_m / 2, radius_m=radius)
-        # the obstacles behind the C-space: lethal cells whose whole disk of the inscribed
-        # radius (less half a cell for the maps' rounding) is lethal, so the real polygon is
-        # checked without counting the inflation twice (gaps too narrow for the robot's
-        # width stay filled, which is conservative)
-        perimeter, polygon = self.samples(grid)
-        res = grid.resolution_m
-        disk = self._disk(res)
-        lethal = self.lethal(grid)
-        bad = footprint_hits(lethal, self._lethal[2], grid.origin_x, grid.origin_y, res, poses,
-                             perimeter, polygon, disk, first_only)
-        return bad, poses
-
     def first_blocked_m(self, grid: CSpaceGrid, segments: Sequence[PathSegment]) -> float:
-        """Metres along the path (spins counted by their pivot) to the first collision."""
-        if not segments:
-            return math.inf
-        bad, poses = self.blocked_at(grid, segments, first_only=True)
-        if not bad.any():
-            return math.inf
-        i = int(np.argmax(bad))
-        return float(np.sum(np.hypot(*np.diff(poses[:i + 1, :2], axis=0).T)))
+        """Metres along the path to the first place where the footprint collides."""
+        return self.checker.first_blocked_m(grid, segments)
 
     # -- planning -----------------------------------------------------------------------
     def plan(self, grid: CSpaceGrid | None, start: tuple[float, float, float],
@@ -321,8 +267,7 @@ class GridPlanner:
         res = grid.resolution_m
 
         def arc_ok(seg):
-            bad, _ = self.blocked_at(grid, [seg])
-            return not bad.any()
+            return not self.checker.blocked_at(grid, [seg], first_only=True)[0].any()
 
         def arc_lim(radius):
             return arc_limits(self.limits, radius, p.max_lateral_accel_mps2,

@@ -26,7 +26,7 @@ def polar(r, bearing, origin=(0.2, 0.0)):
 def test_echo_marks_the_arc_and_frees_the_cone():
     m = SonarMapper(SonarMapperParams(), ONE)
     half = 0.2  # default beam width 0.4 rad
-    for _ in range(3):
+    for _ in range(8):  # one echo's evidence is spread over the arc: it takes several
         assert m.integrate(SonarPings(0.0, [2.0], 0.1, 5.0), (0.0, 0.0, 0.0)) is None
     assert value_at(m, *polar(2.0, 0.0)) > m.grid.model.occupied_above  # on the axis
     assert value_at(m, *polar(2.0, 0.15)) > 0  # across the arc, weighted down
@@ -58,14 +58,14 @@ def test_ring_node_maps_a_wall_in_the_world_frame():
     maps = []
     bus.on("cspace/sonar", maps.append)
     # robot at (1, 1) facing +y; a wall 2 m ahead of the front sonar: y = 1 + 0.3 + 2
-    for k in range(5):
+    for k in range(12):
         t = 0.1 * k
         bus.publish("pose_actual", PoseEstimate(t, 1.0, 1.0, math.pi / 2))
         ranges = np.full(8, 5.0)
         ranges[0] = 2.0
         bus.publish("sonar_pings", SonarPings(t, ranges, 0.1, 5.0))
         node.step(t)
-    assert node.integrated == 5 and not node.rejected
+    assert node.integrated == 12 and not node.rejected
     assert value_at(node.mapper, 1.0, 3.3) > params.grid.occupied_above
     assert isinstance(maps[0], CSpaceGrid) and maps[0].source == "sonar"
     node.cspace.refresh()

@@ -314,3 +314,22 @@ def test_blocked_new_goal_stops_the_robot_instead_of_driving_on():
     assert [seg.seg_type for seg in stop] == [SegType.LINE, SegType.SPIN_IN_PLACE]
     assert stop[0].length == pytest.approx(0.5 ** 2 / (2 * PROFILE.max_decel_mps2))
     assert stop[1].length == 0.0
+
+
+def test_plan_command_json_and_user_errors(shared_data, capsys):
+    import json
+
+    from optctl.cli import main
+
+    root = shared_data / "movingai"
+    arena = str(root / "maps" / "arena.map")
+    assert main(["plan", arena, "--scen", str(root / "scen" / "arena.map.scen"),
+                 "--limit", "20", "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(figures) == {"queries", "solvable", "solved", "collisions", "max_length_ratio",
+                            "mean_length_ratio", "median_ms", "p95_ms"}
+    assert figures["queries"] == figures["solved"] == 20 and figures["collisions"] == 0
+    # a scenario file for another map, a missing file: one line, exit status 2
+    assert main(["plan", arena, "--scen", str(root / "scen" / "den312d.map.scen")]) == 2
+    assert main(["plan", arena + ".missing", "--scen", "x.scen"]) == 2
+    assert "optctl plan:" in capsys.readouterr().err

@@ -9,6 +9,7 @@ from optctl.messages import CSpaceGrid, PathList
 from optctl.params import CrawlerParams, RobotProfile, SpeedProfilerParams
 from optctl.profile import Limits, plan
 from optctl.speed_profiler import SpeedProfiler
+from perception.inflation import CostModel, inflate
 from planning import segments as sg
 
 ROBOT = RobotProfile()
@@ -16,11 +17,13 @@ LIM = sg.SegmentLimits(1.0, 1.2, 0.5, 0.5)
 
 
 def grid_with_box(x0, x1, y0=-0.3, y1=0.3, res=0.05):
-    cells = np.zeros((int(6 / res), int(30 / res)), dtype=np.int8)
-    xs = -5 + (np.arange(cells.shape[1]) + 0.5) * res
-    ys = -3 + (np.arange(cells.shape[0]) + 0.5) * res
-    cells[np.ix_((ys >= y0) & (ys <= y1), (xs >= x0) & (xs <= x1))] = 100
-    return CSpaceGrid(0.0, res, -5.0, -3.0, cells)
+    """The C-space (as a mapper publishes it: inflated) of a box on a known floor."""
+    occupied = np.zeros((int(6 / res), int(30 / res)), dtype=bool)
+    xs = -5 + (np.arange(occupied.shape[1]) + 0.5) * res
+    ys = -3 + (np.arange(occupied.shape[0]) + 0.5) * res
+    occupied[np.ix_((ys >= y0) & (ys <= y1), (xs >= x0) & (xs <= x1))] = True
+    model = CostModel(res, ROBOT.inscribed_radius_m, 0.3, 10.0)
+    return CSpaceGrid(0.0, res, -5.0, -3.0, inflate(occupied, np.ones_like(occupied), model))
 
 
 def rig(segments, maps=("cspace/lidar",)):

@@ -1,0 +1,98 @@
+"""The robot's real footprint against a C-space map, without counting the inflation twice.
+
+A C-space map is lethal wherever an obstacle is within the inscribed radius r of a cell, so
+testing the footprint polygon's own points against lethal cells would keep the robot r
+further from everything than it needs (a 0.6 m wide robot could not pass a 1.2 m door).
+The checker undoes the inflation instead: an obstacle cell is a lethal cell whose whole
+disk of radius r (less half a cell, for the maps' rounding) is lethal — the true occupancy
+to within a cell, with gaps too narrow for the robot's width left filled (conservative).
+The polygon's points are tested against those, evaluated lazily under the samples only, so
+a check costs in proportion to the path, not the map.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from optctl.messages import CSpaceGrid, PathSegment
+from perception.fusion import footprint_samples
+from planning import segments as sg
+from planning.grid_search import disk_offsets, footprint_hits
+
+
+class FootprintChecker:
+    """Footprint collision checks of poses and paths against C-space maps."""
+
+    def __init__(self, footprint: Sequence[tuple[float, float]], inscribed_radius_m: float,
+                 lethal_cost: int = 100, unknown_is_free: bool = True):
+        self.footprint = np.asarray(footprint, dtype=float)
+        self.inscribed_radius_m = float(inscribed_radius_m)
+        self.circumscribed_radius_m = float(np.max(np.hypot(*self.footprint.T)))
+        self.lethal_cost = int(lethal_cost)
+        self.unknown_is_free = bool(unknown_is_free)
+        self._per_resolution: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._grid: tuple[CSpaceGrid, np.ndarray, np.ndarray] | None = None
+
+    @classmethod
+    def from_profile(cls, profile, lethal_cost: int = 100,
+                     unknown_is_free: bool = True) -> FootprintChecker:
+        return cls(profile.footprint, profile.inscribed_radius_m, lethal_cost, unknown_is_free)
+
+    def _samples(self, res: float):
+        """Perimeter at a cell (the obstacles are whole cells), polygon at half a cell, and
+        the disk of offsets that undoes the inflation."""
+        if res not in self._per_resolution:
+            edges = []
+            for a, b in zip(self.footprint, np.roll(self.footprint, -1, axis=0), strict=True):
+                n = max(1, int(np.ceil(np.linalg.norm(b - a) / res)))
+                edges.append(a + (np.arange(n)[:, None] / n) * (b - a))
+            self._per_resolution[res] = (
+                np.concatenate(edges), footprint_samples(self.footprint, res / 2),
+                disk_offsets(self.inscribed_radius_m / res - 0.5))
+        return self._per_resolution[res]
+
+    def lethal(self, grid: CSpaceGrid) -> np.ndarray:
+        """uint8 mask of the cells the robot's centre may not enter; cached per map."""
+        if self._grid is None or self._grid[0] is not grid:
+            cells = grid.cells.astype(np.int16)
+            mask = cells >= self.lethal_cost
+            if not self.unknown_is_free:
+                mask |= cells < 0
+            self._grid = (grid, np.ascontiguousarray(mask.view(np.uint8)),
+                          np.zeros(mask.shape, dtype=np.int8))
+        return self._grid[1]
+
+    def hits(self, grid: CSpaceGrid, poses: np.ndarray, first_only: bool = False) -> np.ndarray:
+        """Per pose (N, 3) of a continuous motion: does the footprint meet an obstacle?
+
+        The whole polygon is tested at the first pose, the perimeter at the others (an
+        obstacle can only enter a moving footprint through its edge), so consecutive poses
+        must be close (half a cell). With ``first_only`` the scan stops at the first hit.
+        """
+        poses = np.ascontiguousarray(np.atleast_2d(poses), dtype=np.float64)
+        if len(poses) == 0:
+            return np.zeros(0, dtype=bool)
+        perimeter, polygon, disk = self._samples(grid.resolution_m)
+        lethal = self.lethal(grid)
+        return footprint_hits(lethal, self._grid[2], grid.origin_x, grid.origin_y,
+                              grid.resolution_m, poses, perimeter, polygon, disk, first_only)
+
+    def blocked_at(self, grid: CSpaceGrid, segments: Sequence[PathSegment],
+                   first_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Hit mask and poses of a path sampled at half a cell (spins at the corners)."""
+        poses, _ = sg.sample_path(segments, grid.resolution_m / 2,
+                                  radius_m=max(self.circumscribed_radius_m, 1e-3))
+        return self.hits(grid, poses, first_only), poses
+
+    def first_blocked_m(self, grid: CSpaceGrid, segments: Sequence[PathSegment]) -> float:
+        """Metres along the path (spins counted at their pivot) to the first collision."""
+        if not segments:
+            return math.inf
+        bad, poses = self.blocked_at(grid, segments, first_only=True)
+        if not bad.any():
+            return math.inf
+        i = int(np.argmax(bad))
+        return float(np.sum(np.hypot(*np.diff(poses[:i + 1, :2], axis=0).T)))
