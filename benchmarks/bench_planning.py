@@ -2,9 +2,11 @@
 
 MovingAI part: the same queries (spread over every bucket of every shared map) through our
 planner (JPS, string pulling, line/spin fitting) and through pyastar2d (C++ A*, cell path
-only), timed alternately in the same run. Replan part: a 1000×1000 C-space grid (0.05 m,
-inflated, cost fall-off), a path planned, then a wall dropped across it; the timed call is
-the node's replan (block check of the old path + search + fitting + footprint checks).
+only), timed alternately in the same run; the paths' lengths against the listed optimum and
+pyastar2d's corner cuts are reported too (untimed), since they are why it is not used.
+Replan part: a 1000×1000 C-space grid (0.05 m, inflated, cost fall-off), a path planned,
+then a wall dropped across it; the timed call is the node's replan (block check of the old
+path + search + fitting + footprint checks).
 """
 
 from __future__ import annotations
@@ -29,10 +31,11 @@ def _movingai(per_map: int) -> dict:
 
     from planning import segments as sg
     from planning.fitting import fit_segments
-    from planning.grid_search import GridSearch, weights_from_blocked
+    from planning.grid_search import GridSearch, polyline_collisions, weights_from_blocked
     from robot_io.formats.movingai import read_map, read_scen, spread
 
-    ours, peer = [], []
+    ours, peer, our_ratio, peer_ratio = [], [], [], []
+    peer_cuts = 0
     limits = sg.SegmentLimits(1.0, 1.0, 1.0, 1.0)
     for name in MAPS:
         blocked = read_map(DATA / "maps" / f"{name}.map")
@@ -45,19 +48,30 @@ def _movingai(per_map: int) -> dict:
             t0 = time.perf_counter()
             r = search.search(w, (s.start_col + .5, s.start_row + .5),
                               (s.goal_col + .5, s.goal_row + .5), uniform=True)
-            fit_segments(r.waypoints, 0.0, None, limits, 0.0)
+            segments = fit_segments(r.waypoints, 0.0, None, limits, 0.0)
             t1 = time.perf_counter()
-            pyastar2d.astar_path(w, (s.start_row, s.start_col), (s.goal_row, s.goal_col),
-                                 allow_diagonal=True)
+            cells = pyastar2d.astar_path(w, (s.start_row, s.start_col),
+                                         (s.goal_row, s.goal_col), allow_diagonal=True)
             t2 = time.perf_counter()
             ours.append(t1 - t0)
             peer.append(t2 - t1)
+            # path quality, untimed: pyastar2d moves diagonally past blocked cells and
+            # counts a diagonal step as 1, so its paths cut corners and run long
+            if s.optimal_length > 0:
+                pts = cells[:, ::-1] + 0.5
+                our_ratio.append(sg.path_length_m(segments) / s.optimal_length)
+                peer_ratio.append(float(np.sum(np.hypot(*np.diff(pts, axis=0).T)))
+                                  / s.optimal_length)
+                peer_cuts += polyline_collisions(blocked, pts) > 0
     ours_ms, peer_ms = np.array(ours) * 1e3, np.array(peer) * 1e3
     return {"queries": len(ours), "median_ms": float(np.median(ours_ms)),
             "p95_ms": float(np.percentile(ours_ms, 95)),
             "pyastar2d_median_ms": float(np.median(peer_ms)),
             "pyastar2d_p95_ms": float(np.percentile(peer_ms, 95)),
-            "ratio_vs_pyastar2d": float(np.median(ours_ms) / np.median(peer_ms))}
+            "ratio_vs_pyastar2d": float(np.median(ours_ms) / np.median(peer_ms)),
+            "max_length_ratio": float(max(our_ratio)),
+            "pyastar2d_max_length_ratio": float(max(peer_ratio)),
+            "pyastar2d_corner_cutting_paths": int(peer_cuts)}
 
 
 def _cspace(occupied: np.ndarray, resolution: float, inscribed: float):
@@ -121,6 +135,9 @@ def main(argv=None) -> dict:
                   "ours p95 ms": figures["p95_ms"],
                   "pyastar2d p95 ms": figures["pyastar2d_p95_ms"],
                   "ratio ours / pyastar2d (bar <= 2)": figures["ratio_vs_pyastar2d"],
+                  "ours max length / 8-connected optimum": figures["max_length_ratio"],
+                  "pyastar2d max length / optimum": figures["pyastar2d_max_length_ratio"],
+                  "pyastar2d paths cutting a corner": figures["pyastar2d_corner_cutting_paths"],
                   "replan 1000x1000 median ms (bar <= 50)": figures["replan_1000_median_ms"]},
                  title=f"planning on {figures['queries']} MovingAI queries")
     emit(figures, args.json, text=text)

@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "node": ("node", "run chosen nodes in this process, topics over Zenoh"),
     "replay": ("replay", "re-run chosen nodes on the inputs recorded in a bag"),
     "report": ("report", "draw a recorded run (map, paths, trajectory, speeds) as PNG"),
+    "bag": ("bag", "inspect a recorded bag, or repair one whose recorder was killed"),
 }
 
 

@@ -46,16 +46,25 @@ def param(default: Any = dataclasses.MISSING, *, lo: float | None = None,
     return dataclasses.field(default=default, metadata=metadata)
 
 
-_constructor = yaml.constructor.SafeConstructor()
-
-
 def _scalar(node: yaml.ScalarNode) -> Any:
-    return _constructor.construct_object(node, deep=True)
+    """The value of one scalar (safe tags only); a fresh constructor, so nothing is kept."""
+    return yaml.constructor.SafeConstructor().construct_object(node, deep=True)
 
 
 class _Reader:
     def __init__(self, file: str | None):
         self.file = file
+
+    def scalar(self, node: yaml.Node, key: str) -> Any:
+        """A scalar's value; a tag YAML's safe loader refuses (``!!python/...``, ``!foo``)
+        or one that does not fit its text (``!!float x``) is a ConfigError."""
+        if not isinstance(node, yaml.ScalarNode):
+            raise self.error(key, "expected a single value, not a list or mapping", node)
+        try:
+            return _scalar(node)
+        except (yaml.YAMLError, ValueError, TypeError, OverflowError) as problem:
+            reason = getattr(problem, "problem", None) or str(problem)
+            raise self.error(key, f"cannot read the value: {reason}", node) from None
 
     def error(self, key: str, message: str, node: yaml.Node | None) -> ConfigError:
         line = node.start_mark.line + 1 if node is not None else None
@@ -70,7 +79,7 @@ class _Reader:
         values: dict[str, Any] = {}
         seen: set[str] = set()
         for key_node, value_node in (node.value if node is not None else []):
-            name = _scalar(key_node)
+            name = self.scalar(key_node, key or "<top>")
             full = f"{key}.{name}" if key else str(name)
             if name not in fields:
                 known = ", ".join(sorted(fields))
@@ -94,7 +103,8 @@ class _Reader:
         origin = typing.get_origin(hint)
         args = typing.get_args(hint)
         if origin in (typing.Union, types.UnionType):
-            if isinstance(node, yaml.ScalarNode) and _scalar(node) is None and type(None) in args:
+            if isinstance(node, yaml.ScalarNode) and self.scalar(node, key) is None \
+                    and type(None) in args:
                 return None
             inner = [a for a in args if a is not type(None)]
             return self.value(inner[0], node, key, current)
@@ -114,7 +124,7 @@ class _Reader:
                          for i, (h, n) in enumerate(zip(item_hints, node.value, strict=True)))
         if not isinstance(node, yaml.ScalarNode):
             raise self.error(key, f"expected a single {hint.__name__}", node)
-        raw = _scalar(node)
+        raw = self.scalar(node, key)
         if hint is bool:
             if not isinstance(raw, bool):
                 raise self.error(key, f"expected true or false, got {raw!r}", node)
@@ -165,9 +175,13 @@ def load_text(text: str, schema: type, file: str | None = None, base: Any = None
         line = mark.line + 1 if mark is not None else None
         reason = getattr(problem, "problem", None) or str(problem)
         raise ConfigError("<yaml>", f"not valid YAML: {reason}", file, line) from None
-    if root is None or (isinstance(root, yaml.ScalarNode) and _scalar(root) is None):
+    except RecursionError:  # PyYAML's composer recurses once per nesting level
+        raise ConfigError("<yaml>", "nested too deeply", file) from None
+    reader = _Reader(file)
+    if root is None or (isinstance(root, yaml.ScalarNode) and reader.scalar(root, "<top>")
+                        is None):
         return base if base is not None else schema()
-    return _Reader(file).build(schema, root, "", base)
+    return reader.build(schema, root, "", base)
 
 
 def load_file(path: str | Path, schema: type, base: Any = None) -> Any:

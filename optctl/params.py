@@ -193,6 +193,9 @@ class PoseEstimatorParams:
                                       "next one (GPS was right, dead reckoning drifted)")
     max_odom_gap_s: float = param(1.0, lo=0.0, hi=100.0, open_lo=True,
                                   doc="a longer gap is not integrated as one step")
+    odom_timeout_s: float = param(0.1, lo=0.0, hi=100.0, open_lo=True,
+                                  doc="watchdog: no odometry for this long: publish no "
+                                      "pose (a dead-reckoned guess must not look fresh)")
 
 
 @dataclass(frozen=True)
@@ -305,6 +308,20 @@ class SpeedProfilerParams:
                                       doc="share of the robot's acceleration limits the "
                                           "profile uses; the rest is the steering "
                                           "controller's room to correct errors")
+    pose_timeout_s: float = param(0.1, lo=0.001, hi=10.0,
+                                  doc="watchdog: no valid pose for this long schedules a "
+                                      "controlled stop (state stale_pose)")
+    scan_timeout_s: float = param(0.2, lo=0.001, hi=10.0,
+                                  doc="watchdog: no usable scan for this long: stop")
+    map_timeout_s: float = param(1.5, lo=0.001, hi=100.0,
+                                 doc="watchdog: a C-space map silent this long: stop "
+                                     "(full maps come at full_map_rate_hz)")
+    state_timeout_s: float = param(0.1, lo=0.001, hi=10.0,
+                                   doc="watchdog: no crawler state (the path being "
+                                       "executed) for this long: stop")
+    min_valid_beams: float = param(0.5, lo=0.0, hi=1.0,
+                                   doc="a scan with a smaller share of non-NaN ranges "
+                                       "does not count as fresh")
 
 
 @dataclass(frozen=True)
@@ -333,9 +350,19 @@ class SteeringParams:
     spin_gain: float = param(3.0, lo=0.0, hi=100.0, doc="1/s on spins")
     max_heading_correction_rad: float = param(0.8, lo=0.0, hi=1.6, open_lo=True)
     lookahead_m: float = param(0.8, lo=0.05, hi=100.0, doc="pure pursuit's carrot distance")
-    pose_timeout_s: float = param(0.2, lo=0.0, hi=10.0, open_lo=True,
-                                  doc="no valid pose for this long: command a stop")
+    pose_timeout_s: float = param(0.1, lo=0.0, hi=10.0, open_lo=True,
+                                  doc="no valid pose for this long: command a stop (as "
+                                      "the speed profiler's watchdog)")
+    input_timeout_s: float = param(0.1, lo=0.0, hi=10.0, open_lo=True,
+                                   doc="speed_nominal or crawler state older than this: "
+                                       "command a stop")
     status_every: int = param(10, lo=1, hi=100000, doc="publish status every N steps")
+
+
+@dataclass(frozen=True)
+class CollisionGuardParams:
+    horizon_s: float = param(0.5, lo=0.05, hi=5.0, doc="how far ahead each command is "
+                                                         "rolled out against the maps")
 
 
 @dataclass(frozen=True)
@@ -450,6 +477,57 @@ class TransportParams:
 
 
 @dataclass(frozen=True)
+class FaultParams:
+    """Faults injected into a simulated run (``robot_io.sim.faults``); default: none.
+
+    Each fault acts in one window whose start is drawn from the run's seed in
+    [onset_min_s, onset_max_s]; a duration (or size) of 0 switches that fault off.
+    """
+
+    onset_min_s: float = param(3.0, lo=0.0, hi=1e6)
+    onset_max_s: float = param(6.0, lo=0.0, hi=1e6)
+    lidar_dropout_s: float = param(0.0, lo=0.0, hi=1e4, doc="no scans for this long")
+    lidar_delay_s: float = param(0.0, lo=0.0, hi=10.0, doc="scans arrive this late ...")
+    lidar_delay_window_s: float = param(3.0, lo=0.0, hi=1e4, doc="... for this long")
+    scan_nan_s: float = param(0.0, lo=0.0, hi=1e4, doc="NaN burst in the scan ranges")
+    scan_nan_fraction: float = param(1.0, lo=0.0, hi=1.0, doc="share of beams made NaN")
+    pose_nan_s: float = param(0.0, lo=0.0, hi=1e4, doc="pose_actual all NaN this long")
+    odom_dropout_s: float = param(0.0, lo=0.0, hi=1e4, doc="no odom_raw this long")
+    gps_jump_m: float = param(0.0, lo=0.0, hi=1e4, doc="fixes off by this (random "
+                                                        "direction) ...")
+    gps_jump_s: float = param(5.0, lo=0.0, hi=1e4, doc="... for this long")
+    gps_outage_s: float = param(0.0, lo=0.0, hi=1e4, doc="no fixes this long")
+    wheel_slip: float = param(0.0, lo=0.0, hi=0.9, doc="share of the wheels' travel "
+                                                        "lost on the ground ...")
+    wheel_slip_s: float = param(3.0, lo=0.0, hi=1e4, doc="... for this long")
+    mpc_failure_s: float = param(0.0, lo=0.0, hi=1e4, doc="the MPC's solver fails")
+    raise_node: str = param("", doc="a node whose step raises (empty: none) ...")
+    raise_s: float = param(1.5, lo=0.0, hi=1e4, doc="... for this long")
+    popup_speed_mps: float = param(0.0, lo=0.0, hi=20.0,
+                                   doc="pop-up obstacle ahead on the path once the robot "
+                                       "drives this fast on a line (0: none)")
+    popup_reaction_s: float = param(0.6, lo=0.0, hi=10.0,
+                                    doc="gap = speed * this + popup_braking_factor * "
+                                        "speed^2 / (2 max_decel) ...")
+    popup_braking_factor: float = param(1.2, lo=0.0, hi=100.0,
+                                        doc="... (below 1 a contact is unavoidable)")
+    popup_hold_s: float = param(4.0, lo=0.0, hi=1e4, open_lo=True,
+                                doc="the pop-up vanishes after this long")
+    popup_radius_m: float = param(0.3, lo=0.01, hi=10.0)
+    crossing_speed_mps: float = param(0.0, lo=0.0, hi=20.0,
+                                      doc="an obstacle crosses the path ahead (0: none)")
+    crossing_ahead_m: float = param(4.0, lo=0.0, hi=1000.0,
+                                    doc="where it crosses, ahead of the footprint along "
+                                        "the path")
+    crossing_offset_m: float = param(2.0, lo=0.0, hi=1000.0,
+                                     doc="it starts this far to the side")
+
+    def __post_init__(self):
+        if self.onset_max_s < self.onset_min_s:
+            raise ValueError("onset_max_s must not be below onset_min_s")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration file: one section per node plus the robot profile."""
 
@@ -463,10 +541,12 @@ class Config:
     crawler: CrawlerParams = param(default_factory=CrawlerParams)
     speed_profiler: SpeedProfilerParams = param(default_factory=SpeedProfilerParams)
     steering: SteeringParams = param(default_factory=SteeringParams)
+    collision_guard: CollisionGuardParams = param(default_factory=CollisionGuardParams)
     camera: CameraParams = param(default_factory=CameraParams)
     vision_mapper: VisionMapperParams = param(default_factory=VisionMapperParams)
     drivers: DriversParams = param(default_factory=DriversParams)
     transport: TransportParams = param(default_factory=TransportParams)
+    faults: FaultParams = param(default_factory=FaultParams)
 
 
 def load_config(path=None) -> Config:

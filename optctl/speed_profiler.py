@@ -10,18 +10,28 @@ end at rest, its velocity limit the lowest point of the limit curve over the nex
 the robot needs to build up full braking (so jerk-limited braking still meets every cap).
 
 It looks ahead along the path, at least the jerk-limited braking distance plus a margin, in
-the fused C-space maps with the robot's real footprint. When the path is blocked, ruckig's
+the fused C-space maps with the robot's real footprint; the changed tiles a mapper sends
+between its full maps (``<map>/updates``) are applied at once, so an obstacle that appears
+is seen within one tile period, not one full-map period. When the path is blocked, ruckig's
 target moves to ``margin`` before the first blocked pose; when that is already behind, it
 brakes as hard as the limits allow. When the path clears, the target goes back to the end.
 A new path restarts from the current speed and acceleration. The profile uses
 ``authority_fraction`` of the robot's acceleration limits, so the steering controller (whose
 commands obey the full limits) can still catch up with a lagging robot.
+
+A watchdog (:mod:`optctl.watchdog`) knows the age of every input: no valid pose for
+``pose_timeout_s``, no usable scan for ``scan_timeout_s``, a C-space map silent for
+``map_timeout_s`` or no crawler state (the path in execution) for ``state_timeout_s``
+makes it brake to rest as an obstacle behind the robot would (ruckig to zero within the
+deceleration and jerk limits, never a step), with ``stop_reason`` and status state
+``stale_<input>``; it drives on once the data is fresh again.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -38,6 +48,7 @@ from optctl.messages import (
 from optctl.node import Node
 from optctl.params import RobotProfile, SpeedProfilerParams
 from optctl.profile import Limits, Plan, braking_distance, plan
+from optctl.watchdog import Watchdog
 from perception.fusion import MapFusion
 from planning import segments as geometry
 from planning.footprint import FootprintChecker
@@ -184,7 +195,8 @@ class SpeedProfiler(Node):
                  state_topic: str = "crawler_des_state", path_topic: str = "path_list",
                  cspace_topics: Sequence[str] = CSPACE_TOPICS,
                  speed_topic: str = "speed_nominal",
-                 status_topic: str = "speed_profiler/status", name: str = "speed_profiler"):
+                 status_topic: str = "speed_profiler/status", name: str = "speed_profiler",
+                 pose_topic: str = "pose_actual", scan_topic: str = "scan"):
         super().__init__(name, params.rate_hz)
         self.params = params
         self.profile = profile
@@ -192,6 +204,9 @@ class SpeedProfiler(Node):
         self.state_in = self.subscribe(state_topic)
         self.path_in = self.subscribe(path_topic, depth=4)
         self.maps_in = [self.subscribe(t) for t in cspace_topics]
+        self.tiles_in = [self.subscribe(t + "/updates", depth=256) for t in cspace_topics]
+        self._maps: list[CSpaceGrid | None] = [None] * len(self.maps_in)
+        self._full: list[CSpaceGrid | None] = [None] * len(self.maps_in)
         self.fusion = MapFusion(unknown_cost=-1)
         self.speed_out = self.advertise(speed_topic)
         self.status_out = self.advertise(status_topic)
@@ -204,10 +219,27 @@ class SpeedProfiler(Node):
         self.blocked_at: float | None = None
         self.last_error = ""
         self._steps = 0
+        self.watchdog = Watchdog()
+        self.watchdog.watch("pose", self.subscribe(pose_topic), params.pose_timeout_s,
+                            lambda m: m.is_finite)
+        self.watchdog.watch("scan", self.subscribe(scan_topic), params.scan_timeout_s,
+                            self._usable_scan)
+        self.watchdog.watch("state", self.state_in, params.state_timeout_s)
+        for topic, sub in zip(cspace_topics, self.maps_in, strict=True):
+            self.watchdog.watch("map_" + topic.rsplit("/", 1)[-1], sub, params.map_timeout_s)
+        self.stale: str | None = None
+
+    def _usable_scan(self, scan) -> bool:
+        n = len(scan.ranges)
+        return n > 0 and np.count_nonzero(~np.isnan(scan.ranges)) >= \
+            self.params.min_valid_beams * n
 
     def step(self, now: float) -> None:
         for message in self.path_in.take():
             self._new_path(message)
+        stale = self.watchdog.stale(now)
+        changed = stale != self.stale
+        self.stale = stale
         state: CrawlerState | None = self.state_in.latest()
         if self.follower.plan is None or state is None:
             return
@@ -220,12 +252,15 @@ class SpeedProfiler(Node):
             self.stops += 1
         self.blocked = stop_at is not None
         self.blocked_at = stop_at
+        if stale is not None:
+            stop_at = position  # brake now, within the limits, as for a close obstacle
         # at the path's end too: ruckig finishes its last jerk-limited ramp to rest
         speed, accel = self.follower.step(motion, position, stop_at)
-        reason = "obstacle" if self.blocked else "done" if state.done else ""
+        reason = (f"stale_{stale}" if stale else "obstacle" if self.blocked
+                  else "done" if state.done else "")
         self.speed_out.publish(SpeedNominal(now, self.path_id, speed, accel, reason))
         self._steps += 1
-        if self._steps % self.params.status_every == 0:
+        if changed or self._steps % self.params.status_every == 0:
             self._publish_status(now, state)
 
     def _locate(self, state: CrawlerState) -> tuple[int, float] | None:
@@ -241,8 +276,30 @@ class SpeedProfiler(Node):
                                              state.psi_des)
         return self.follower.locate(index, s)
 
+    def _current_maps(self) -> list[CSpaceGrid | None]:
+        """Each source's newest full map with the tiles sent since applied."""
+        for i, (full_in, tiles_in) in enumerate(zip(self.maps_in, self.tiles_in, strict=True)):
+            full: CSpaceGrid | None = full_in.latest()
+            tiles = tiles_in.take()
+            if full is None:
+                continue
+            current = self._maps[i]
+            if full is not self._full[i]:  # a new full map replaces the patched one
+                self._full[i] = current = full
+            tiles = [t for t in tiles if t.stamp >= full.stamp]
+            if tiles:
+                cells = np.array(current.cells)
+                h, w = cells.shape
+                for tile in tiles:
+                    th, tw = tile.cells.shape
+                    if 0 <= tile.row <= h - th and 0 <= tile.col <= w - tw:
+                        cells[tile.row:tile.row + th, tile.col:tile.col + tw] = tile.cells
+                current = replace(current, stamp=max(t.stamp for t in tiles), cells=cells)
+            self._maps[i] = current
+        return self._maps
+
     def _check_maps(self, motion: int, position: float) -> float | None:
-        grid = self.fusion(sub.latest() for sub in self.maps_in)
+        grid = self.fusion(self._current_maps())
         if grid is None:
             return None
         f = self.follower
@@ -283,13 +340,16 @@ class SpeedProfiler(Node):
         self.path_id = message.path_id
 
     def _publish_status(self, now: float, state: CrawlerState) -> None:
-        if self.blocked:
+        if self.stale:
+            mode = f"stale_{self.stale}"
+        elif self.blocked:
             mode = "blocked"
         elif state.done:
             mode = "done"
         else:
             mode = "moving" if self.follower.speed > 0 else "waiting"
         counters = tuple(sorted(self.rejected.items())) + (
-            ("stops", self.stops), ("ruckig_errors", self.follower.errors))
+            ("stops", self.stops), ("ruckig_errors", self.follower.errors)) + tuple(
+            (f"stale_{k}", v) for k, v in self.watchdog.trips.items())
         detail = (f"stop at {self.blocked_at:.3f}" if self.blocked else self.last_error)
         self.status_out.publish(Status(now, self.name, mode, detail, counters))

@@ -33,7 +33,8 @@ from optctl.params import Config
 #: the stack's nodes in the order the simulated executor steps them at one instant:
 #: estimate, map, then plan, crawl, profile, steer (so a command uses this instant's data)
 STACK_NODES = ("pose_estimator", "lidar_mapper", "sonar_mapper", "vision_mapper",
-               "goal_publisher", "planner", "crawler", "speed_profiler", "steering")
+               "goal_publisher", "planner", "crawler", "speed_profiler", "steering",
+               "collision_guard")
 
 
 def build_node(name: str, config: Config, *, mission=None) -> Node:
@@ -75,8 +76,12 @@ def build_node(name: str, config: Config, *, mission=None) -> Node:
     if name == "steering":
         from optctl.steering import Steering
 
-        return Steering(config.steering, robot,
+        return Steering(config.steering, robot, cmd_topic="cmd_vel/steering",
                         profile_fraction=config.speed_profiler.authority_fraction)
+    if name == "collision_guard":
+        from optctl.collision_guard import CollisionGuard
+
+        return CollisionGuard(config.collision_guard, robot)
     raise UserError(f"unknown node {name!r} (nodes: {', '.join(STACK_NODES)})")
 
 
@@ -308,6 +313,10 @@ def build_stack(config: Config, world, goals: Sequence, start, options: StackOpt
     for name in STACK_NODES:
         if name in node_names and (options.vision or name != "vision_mapper"):
             stack.nodes[name] = executor.add(build_node(name, config, mission=mission))
+    if simulation is not None:  # config.faults: injected around devices and topics
+        from robot_io.sim.faults import inject_faults
+
+        inject_faults(config, stack, options.seed)
     if options.record:
         from robot_io.recording import BagRecorder
 

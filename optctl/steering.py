@@ -5,8 +5,9 @@ It also reads ``path_list`` so the reference over the horizon sees curvature cha
 spins coming (the crawler state alone only knows the present segment): the reference speed
 is ``speed_nominal`` extrapolated with its acceleration, the reference spin is the path's
 curvature times that speed along the way (the spin rate itself on spins).
-A pose with NaN/inf is counted and skipped; with no valid pose for ``pose_timeout_s`` the
-node commands a rate-limited stop.
+A pose with NaN/inf is counted and skipped; with no valid pose for ``pose_timeout_s``, or
+no ``speed_nominal`` / crawler state for ``input_timeout_s`` (their producer died), the
+node commands a rate-limited stop (the base's deadman covers this node's own death).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from optctl.messages import (
 from optctl.node import Node
 from optctl.params import RobotProfile, SteeringParams
 from optctl.profile import Limits, plan
+from optctl.watchdog import Watchdog
 from planning import segments as geometry
 
 
@@ -162,6 +164,9 @@ class Steering(Node):
         self.rejected = {"pose": 0, "path": 0, "empty_path": 0}
         self.stale_stops = 0
         self._steps = 0
+        self.watchdog = Watchdog()
+        self.watchdog.watch("speed", self.speed_in, params.input_timeout_s)
+        self.watchdog.watch("state", self.state_in, params.input_timeout_s)
 
     def step(self, now: float) -> None:
         for message in self.path_in.take():
@@ -175,10 +180,12 @@ class Steering(Node):
         if self.reference is None or state is None or state.path_id != self.path_id:
             return
         fresh = self.pose is not None and now - self.pose.stamp <= self.params.pose_timeout_s
-        if not fresh:
+        stale_input = self.watchdog.stale(now)
+        if not fresh or stale_input:
             self.stale_stops += 1
             speed, spin = saturate(0.0, 0.0, self.last, self.limits)
-            command = Command(speed, spin, "stale_pose")
+            command = Command(speed, spin, "stale_pose" if not fresh
+                              else f"stale_{stale_input}")
         else:
             nominal: SpeedNominal | None = self.speed_in.latest()
             v, a = (nominal.speed, nominal.accel) if nominal is not None else (0.0, 0.0)

@@ -227,15 +227,26 @@ class PoseEstimatorNode(Node):
         return self.ekf.rejected
 
     def step(self, now: float) -> None:
+        # watchdog: with odometry silent the estimate is a guess; publish nothing, so the
+        # consumers see the pose go stale and stop (they resume when odometry is back), and
+        # fuse no fix meanwhile (it would be fused against a constant-velocity guess; the
+        # wheels' cumulative travel bridges the gap when odometry returns)
+        heard = self.odom_in.last_time  # arrival on the executor clock (None: no clock)
+        odom_fresh = heard is None or now - heard <= self.params.odom_timeout_s
         events = [(m.stamp, 0, m) for m in self.odom_in.take()]
-        events += [(m.stamp, 1, m) for m in self.gps_in.take()]
+        fixes = self.gps_in.take()
+        if not odom_fresh:
+            for _ in fixes:
+                self.ekf.reject("fix_without_odometry")
+            fixes = []
+        events += [(m.stamp, 1, m) for m in fixes]
         events.sort(key=lambda e: (e[0] if math.isfinite(e[0]) else -math.inf, e[1]))
         for _, kind, message in events:
             if kind == 0:
                 self.on_odometry(message)
             else:
                 self.on_fix(message)
-        if self.ekf.t is not None:
+        if self.ekf.t is not None and odom_fresh:
             self.pose_out.publish(self.ekf.pose(max(now, self.ekf.t)))
 
     def on_odometry(self, m: RawOdometry) -> None:

@@ -83,7 +83,7 @@ def fit_segments(points: np.ndarray, start_psi: float, goal_psi: float | None,
         turn = sg.wrap_angle(heading - psi)
         if abs(turn) > 0.5 * sg.GAP_TOLERANCE_RAD:
             out.append(sg.spin(x, y, psi, turn, limits))
-        psi = heading
+        psi = sg.wrap_angle(heading)
 
     n_legs = len(pts) - 1
     if n_legs >= 1:
@@ -120,7 +120,7 @@ def fit_segments(points: np.ndarray, start_psi: float, goal_psi: float | None,
             length = (ex - x) * math.cos(psi) + (ey - y) * math.sin(psi)
             if length > _EPS:
                 out.append(sg.line(x, y, psi, length, limits))
-                x, y, psi = sg.end_pose(out[-1])
+                x, y = x + length * math.cos(psi), y + length * math.sin(psi)  # its end
             if arcs[i] is not None:
                 a = arcs[i]
                 out.append(sg.arc(x, y, psi, a.curvature, a.length, sg.SegmentLimits(

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from optctl.messages import CSpaceGrid, PathSegment
+from optctl.messages import CSpaceGrid, PathSegment, SegType
 from perception.fusion import footprint_samples
 from planning import segments as sg
 from planning.grid_search import disk_offsets, footprint_hits
@@ -42,15 +42,23 @@ class FootprintChecker:
         return cls(profile.footprint, profile.inscribed_radius_m, lethal_cost, unknown_is_free)
 
     def _samples(self, res: float):
-        """Perimeter at a cell (the obstacles are whole cells), polygon at half a cell, and
-        the disk of offsets that undoes the inflation."""
+        """Perimeter at a cell (the obstacles are whole cells), its front (edges facing
+        +x), the polygon at half a cell, and the disk of offsets that undoes the inflation."""
         if res not in self._per_resolution:
-            edges = []
-            for a, b in zip(self.footprint, np.roll(self.footprint, -1, axis=0), strict=True):
+            poly = self.footprint
+            ccw = np.sum(poly[:, 0] * np.roll(poly[:, 1], -1)
+                         - np.roll(poly[:, 0], -1) * poly[:, 1]) > 0
+            edges, front = [], []
+            for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
                 n = max(1, int(np.ceil(np.linalg.norm(b - a) / res)))
-                edges.append(a + (np.arange(n)[:, None] / n) * (b - a))
+                pts = a + (np.arange(n + 1)[:, None] / n) * (b - a)  # both corners
+                edges.append(pts[:-1])
+                outward_x = (b[1] - a[1]) if ccw else (a[1] - b[1])
+                if outward_x > 1e-12:
+                    front.append(pts)
             self._per_resolution[res] = (
-                np.concatenate(edges), footprint_samples(self.footprint, res / 2),
+                np.concatenate(edges), np.concatenate(front) if front else np.zeros((0, 2)),
+                footprint_samples(self.footprint, res / 2),
                 disk_offsets(self.inscribed_radius_m / res - 0.5))
         return self._per_resolution[res]
 
@@ -65,27 +73,38 @@ class FootprintChecker:
                           np.zeros(mask.shape, dtype=np.int8))
         return self._grid[1]
 
-    def hits(self, grid: CSpaceGrid, poses: np.ndarray, first_only: bool = False) -> np.ndarray:
+    def hits(self, grid: CSpaceGrid, poses: np.ndarray, first_only: bool = False,
+             forward: np.ndarray | None = None) -> np.ndarray:
         """Per pose (N, 3) of a continuous motion: does the footprint meet an obstacle?
 
         The whole polygon is tested at the first pose, the perimeter at the others (an
         obstacle can only enter a moving footprint through its edge), so consecutive poses
-        must be close (half a cell). With ``first_only`` the scan stops at the first hit.
+        must be close (half a cell); ``forward[i]`` True says pose i follows from pose i-1
+        by driving straight ahead, which needs only the front edges. With ``first_only``
+        the scan stops at the first hit.
         """
         poses = np.ascontiguousarray(np.atleast_2d(poses), dtype=np.float64)
         if len(poses) == 0:
             return np.zeros(0, dtype=bool)
-        perimeter, polygon, disk = self._samples(grid.resolution_m)
+        if forward is None:
+            forward = np.zeros(len(poses), dtype=bool)
+        perimeter, front, polygon, disk = self._samples(grid.resolution_m)
         lethal = self.lethal(grid)
         return footprint_hits(lethal, self._grid[2], grid.origin_x, grid.origin_y,
-                              grid.resolution_m, poses, perimeter, polygon, disk, first_only)
+                              grid.resolution_m, poses, np.ascontiguousarray(forward, bool),
+                              perimeter, front, polygon, disk, first_only)
 
     def blocked_at(self, grid: CSpaceGrid, segments: Sequence[PathSegment],
                    first_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Hit mask and poses of a path sampled at half a cell (spins at the corners)."""
-        poses, _ = sg.sample_path(segments, grid.resolution_m / 2,
-                                  radius_m=max(self.circumscribed_radius_m, 1e-3))
-        return self.hits(grid, poses, first_only), poses
+        poses, index = sg.sample_path(segments, grid.resolution_m / 2,
+                                      radius_m=max(self.circumscribed_radius_m, 1e-3))
+        lines = np.array([seg.seg_type == SegType.LINE for seg in segments], dtype=bool)
+        # the motion from pose k-1 to pose k is along segment index[k] (shared ends are
+        # kept once), so it is straight ahead wherever that segment is a line
+        forward = np.zeros(len(poses), dtype=bool)
+        forward[1:] = lines[index[1:]]
+        return self.hits(grid, poses, first_only, forward), poses
 
     def first_blocked_m(self, grid: CSpaceGrid, segments: Sequence[PathSegment]) -> float:
         """Metres along the path (spins counted at their pivot) to the first collision."""

@@ -3,8 +3,11 @@
 Why this engine: A* on the octile grid is optimal for the MovingAI semantics, and pulling
 the string through exact line-of-sight checks can only shorten it (triangle inequality), so
 the any-angle result is never longer than the 8-connected optimum — a guarantee Theta* does
-not give. The kernels are numba-compiled (per-cell Python loops are far too slow on
-512×512 maps); ``benchmarks/bench_planning.py`` compares them with pyastar2d (C++).
+not give. On uniform grids Jump Point Search finds the same optimum with far fewer heap
+operations; on the planner's weighted C-space grids it is (weighted) A*, on big maps first
+on a 2×2 max-pooled grid. The kernels are numba-compiled (per-cell Python loops are far too
+slow on 512×512 maps); ``benchmarks/bench_planning.py`` compares them with pyastar2d (C++).
+Footprint checks of paths against C-space maps (:func:`footprint_hits`) live here too.
 
 Grids here are step-cost multipliers ``w`` (float32, shape (rows, cols)): ``inf`` is
 blocked, otherwise >= 1 (1 = free; the planner adds the C-space cost fall-off). A step into
@@ -160,7 +163,8 @@ def _astar(w, start, goal, g, parent, stamp, query, h_weight):
 
 @nb.njit(cache=True)
 def _free(wf, rows, cols, r, c):
-    return 0 <= r < rows and 0 <= c < cols and wf[r * cols + c] < np.inf
+    """Free cell of a padded grid (its border is blocked, so no bounds checks)."""
+    return wf[r * cols + c] < np.inf
 
 
 @nb.njit(cache=True)
@@ -213,7 +217,8 @@ def _jps(w, start, goal, g, parent, stamp, query):
     """Jump Point Search (Harabor & Grastien 2011) for uniform grids, no corner cutting.
 
     Same result contract as :func:`_astar` (``parent`` links jump points); optimal on
-    the octile grid, with far fewer heap operations on open maps.
+    the octile grid, with far fewer heap operations on open maps. ``w`` must have a
+    one-cell blocked border (see :func:`_padded`): the jumps then need no bounds checks.
     """
     rows, cols = w.shape
     wf = w.ravel()
@@ -300,6 +305,13 @@ def _jps(w, start, goal, g, parent, stamp, query):
             _push(hf, hg, hn, size, cand + _octile(jr, jc, gr, gc), cand, jp)
             size += 1
     return False, best, expanded
+
+
+def _padded(w: np.ndarray) -> np.ndarray:
+    """``w`` inside a one-cell blocked border."""
+    out = np.full((w.shape[0] + 2, w.shape[1] + 2), np.inf, dtype=np.float32)
+    out[1:-1, 1:-1] = w
+    return out
 
 
 @nb.njit(cache=True)
@@ -488,7 +500,8 @@ class SearchResult:
     """A search's outcome; ``waypoints`` (M, 2) are (x, y) in cell units."""
 
     reached: bool
-    cells: np.ndarray  # flat cell indices of the 8-connected path, start first
+    cells: np.ndarray  # flat cell indices of the 8-connected path, start first (on a
+    # coarse search: the lower-left cell of each 2×2 block)
     cost: float  # its step cost (octile length on a uniform grid)
     expanded: int
     waypoints: np.ndarray
@@ -509,6 +522,9 @@ class GridSearch:
         self._stamp = np.zeros(n, dtype=np.int64)
         self._query = 0
         self._coarse: GridSearch | None = None
+        self._pad: tuple[np.ndarray, np.ndarray] | None = None
+        self._pad_work: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._pad_query = 0
 
     def search(self, w: np.ndarray, start_xy: tuple[float, float],
                goal_xy: tuple[float, float], uniform: bool = False,
@@ -540,22 +556,43 @@ class GridSearch:
         start, goal = sr * cols + sc, gr * cols + gc
         reached = False
         if uniform and w[gr, gc] < np.inf:
-            self._query += 1
-            reached, end, expanded = _jps(w, start, goal, self._g, self._parent,
-                                          self._stamp, self._query)
+            reached, cells, cost, expanded = self._jps(w, sr, sc, gr, gc)
         if not reached:
             self._query += 1
             reached, end, expanded = _astar(w, start, goal, self._g, self._parent,
                                             self._stamp, self._query,
                                             float(heuristic_weight))
-        cells = _trace(self._parent, end, cols)
+            cells = _trace(self._parent, end, cols)
+            cost = float(self._g[end])
+        end = cells[-1]
         if reached:
             x1, y1 = float(goal_xy[0]), float(goal_xy[1])
         else:
             x1, y1 = end % cols + 0.5, end // cols + 0.5
         waypoints = _pull(w, cells, float(start_xy[0]), float(start_xy[1]), x1, y1)
-        return SearchResult(bool(reached), cells, float(self._g[end]), int(expanded),
-                            waypoints)
+        return SearchResult(bool(reached), cells, cost, int(expanded), waypoints)
+
+    def _jps(self, w, sr, sc, gr, gc):
+        """JPS on the padded grid (kept while the same read-only array is passed)."""
+        if self._pad is None or self._pad[0] is not w or w.flags.writeable:
+            wp = _padded(w)
+            n = wp.size
+            if self._pad is None or self._pad[1].size != n:
+                self._pad_work = (np.empty(n), np.empty(n, dtype=np.int64),
+                                  np.zeros(n, dtype=np.int64))
+                self._pad_query = 0
+            self._pad = (w, wp)
+        wp = self._pad[1]
+        g, parent, stamp = self._pad_work
+        self._pad_query += 1
+        pcols = wp.shape[1]
+        reached, end, expanded = _jps(wp, (sr + 1) * pcols + sc + 1, (gr + 1) * pcols + gc + 1,
+                                      g, parent, stamp, self._pad_query)
+        if not reached:
+            return False, None, 0.0, expanded
+        padded = _trace(parent, end, pcols)
+        cells = (padded // pcols - 1) * self.shape[1] + (padded % pcols - 1)
+        return True, cells, float(g[end]), expanded
 
 
     def _coarse_search(self, w, start_xy, goal_xy, heuristic_weight) -> SearchResult | None:
@@ -578,6 +615,7 @@ def weights_from_blocked(blocked: np.ndarray) -> np.ndarray:
     """Uniform weights (MovingAI point robot): 1 free, inf blocked."""
     w = np.ones(blocked.shape, dtype=np.float32)
     w[blocked] = np.inf
+    w.setflags(write=False)  # read-only: a search keeps derived grids while it is passed
     return w
 
 
@@ -630,8 +668,8 @@ def _is_obstacle(lethal, memo, r, c, disk):
 
 
 @nb.njit(cache=True)
-def footprint_hits(lethal, memo, origin_x, origin_y, resolution, poses, perimeter, polygon,
-                   disk, first_only):
+def footprint_hits(lethal, memo, origin_x, origin_y, resolution, poses, forward, perimeter,
+                   front, polygon, disk, first_only):
     """Per pose: does the footprint meet an obstacle behind a C-space map? With
     ``first_only`` the scan stops at the first pose that does.
 
@@ -639,22 +677,31 @@ def footprint_hits(lethal, memo, origin_x, origin_y, resolution, poses, perimete
     array of its shape, zero at first, that keeps cells already classified (reuse it for
     the same map); ``disk`` the cell offsets within the inflation radius, nearest first.
     The obstacles are the lethal cells whose whole disk is lethal (the inflation undone),
-    evaluated only under the samples,
-    so the cost follows the path, not the map size. ``polygon`` (the whole footprint) is
-    checked at the first pose, ``perimeter`` at every pose: a footprint moving continuously
-    can only meet an obstacle through its perimeter.
+    evaluated only under the samples, so the cost follows the path, not the map size.
+
+    ``polygon`` (the whole footprint) is checked at the first pose, ``perimeter`` at the
+    others: a footprint moving continuously can only meet an obstacle through its edge.
+    Where ``forward[i]`` says pose i was reached by driving straight ahead from pose i-1,
+    only the ``front`` of the perimeter (edges facing +x, with their corners) is checked:
+    a translation can only bring an obstacle in across the edges that face the motion.
     """
     rows, cols = lethal.shape
+    inv = 1.0 / resolution
     out = np.zeros(len(poses), dtype=np.bool_)
     for i in range(len(poses)):
         x, y, psi = poses[i, 0], poses[i, 1], poses[i, 2]
         cs, sn = math.cos(psi), math.sin(psi)
-        pts = polygon if i == 0 else perimeter
+        if i == 0:
+            pts = polygon
+        elif forward[i]:
+            pts = front
+        else:
+            pts = perimeter
         for j in range(len(pts)):
             px = x + cs * pts[j, 0] - sn * pts[j, 1]
             py = y + sn * pts[j, 0] + cs * pts[j, 1]
-            c = int(math.floor((px - origin_x) / resolution))
-            r = int(math.floor((py - origin_y) / resolution))
+            c = int(math.floor((px - origin_x) * inv))
+            r = int(math.floor((py - origin_y) * inv))
             if 0 <= r < rows and 0 <= c < cols and _is_obstacle(lethal, memo, r, c, disk):
                 out[i] = True
                 break

@@ -164,8 +164,9 @@ def end_pose(seg: PathSegment) -> tuple[float, float, float]:
 
 def curvature_at(seg: PathSegment, s=0.0):
     """Path curvature (1/m); on a spin, the direction sign (+1 CCW, -1 CW)."""
-    return np.full_like(np.asarray(s, dtype=float), seg.curvature) if np.ndim(s) else \
-        seg.curvature
+    if np.ndim(s) == 0:
+        return seg.curvature
+    return np.full(np.shape(s), seg.curvature)
 
 
 def travel_m(seg: PathSegment) -> float:
@@ -228,20 +229,28 @@ def _check_segment(i: int, seg: PathSegment) -> None:
             value = getattr(seg, name)
             if not (math.isfinite(value) and value > 0):
                 raise InvalidSegmentError(i, f"{name} must be finite and > 0, got {value}")
+    try:  # finite fields can still overflow: radius 1/5e-324, heading 1e300 + k * s
+        ends = _pose_scalar(seg, 0.0) + _pose_scalar(seg, seg.length)
+    except ValueError:  # sin/cos of an infinite heading
+        ends = (math.inf,)
+    if not all(math.isfinite(v) for v in ends):
+        raise InvalidSegmentError(i, "start or end pose is not finite (curvature or length "
+                                  "out of range)")
 
 
 def validate(segments: Iterable[PathSegment]) -> tuple[PathSegment, ...]:
     """The segments as a tuple, after checking each and their continuity (1 mm, 1 mrad)."""
     path = tuple(segments)
+    end = None
     for i, seg in enumerate(path):
         _check_segment(i, seg)
-        if i:
-            x0, y0, psi0 = end_pose(path[i - 1])
-            x1, y1, psi1 = start_pose(seg)
-            gap_m = math.hypot(x1 - x0, y1 - y0)
-            gap_rad = abs(wrap_angle(psi1 - psi0))
+        if end is not None:
+            x1, y1, psi1 = _pose_scalar(seg, 0.0)
+            gap_m = math.hypot(x1 - end[0], y1 - end[1])
+            gap_rad = abs(wrap_angle(psi1 - end[2]))
             if gap_m > GAP_TOLERANCE_M or gap_rad > GAP_TOLERANCE_RAD:
                 raise DiscontinuousPathError(i, gap_m, gap_rad)
+        end = _pose_scalar(seg, seg.length)
     return path
 
 

@@ -3,11 +3,21 @@
 The recorder taps the bus, converts each message once at the edge (:mod:`robot_io.ros`) and
 writes CDR, so ``ros2 bag``, Foxglove, Rerun and plain MCAP readers open what optctl
 produces. Topic names get the ROS leading slash (``scan`` -> ``/scan``).
+
+Durability: rosbags keeps the open MCAP chunk (up to 1 MiB) in memory and writes the
+summary and ``metadata.yaml`` only at close. The recorder closes the chunk and flushes the
+file at least every ``FLUSH_S`` of message time or of wall time, so a process killed outright
+(SIGKILL, power cut of the process) loses at most that much; ``optctl bag repair`` rebuilds
+a readable bag from the complete chunks left on disk. SIGINT/SIGTERM are held off while a
+message or the summary is being written, so an interrupt never leaves half a record.
 """
 
 from __future__ import annotations
 
 import shutil
+import signal
+import threading
+import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -15,6 +25,20 @@ from typing import Any
 from optctl.bus import Bus
 from optctl.errors import FormatError, UserError
 from robot_io import ros
+
+#: a chunk is closed and flushed to disk at least this often (message stamps or wall clock)
+FLUSH_S = 0.5
+_HELD_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+class _SignalsHeld:
+    """Blocks SIGINT/SIGTERM in this thread for a few lines; Python runs the handler after."""
+
+    def __enter__(self):
+        self._old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+
+    def __exit__(self, *exc):
+        signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
 
 
 def ros_topic(topic: str) -> str:
@@ -40,6 +64,9 @@ class BagRecorder:
         self.counts: dict[str, int] = {}
         self.skipped: dict[str, int] = {}
         self._closed = False
+        self._lock = threading.Lock()  # real-time executor: nodes publish from threads
+        self._chunk_stamp_ns: int | None = None
+        self._chunk_wall = time.monotonic()
 
     def attach(self, bus: Bus) -> BagRecorder:
         bus.tap(self.write)
@@ -52,20 +79,38 @@ class BagRecorder:
             self.skipped[topic] = self.skipped.get(topic, 0) + 1
             return
         ros_type, data = ros.serialize(message)
-        key = (topic, ros_type)
-        connection = self._connections.get(key)
-        if connection is None:
-            connection = self._writer.add_connection(ros_topic(topic), ros_type,
-                                                     typestore=ros.typestore())
-            self._connections[key] = connection
         stamp_ns = max(0, int(round(getattr(message, "stamp", 0.0) * 1e9)))
-        self._writer.write(connection, stamp_ns, data)
-        self.counts[topic] = self.counts.get(topic, 0) + 1
+        with self._lock, _SignalsHeld():
+            if self._closed:
+                return
+            key = (topic, ros_type)
+            connection = self._connections.get(key)
+            if connection is None:
+                connection = self._writer.add_connection(ros_topic(topic), ros_type,
+                                                         typestore=ros.typestore())
+                self._connections[key] = connection
+            self._writer.write(connection, stamp_ns, data)
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+            if self._chunk_stamp_ns is None:
+                self._chunk_stamp_ns = stamp_ns
+            if (abs(stamp_ns - self._chunk_stamp_ns) >= FLUSH_S * 1e9
+                    or time.monotonic() - self._chunk_wall >= FLUSH_S):
+                self.flush()
+
+    def flush(self) -> None:
+        """Write the open chunk and push the file to the OS (survives the process dying)."""
+        storage = self._writer.storage  # rosbags' McapWriter: the chunk is its own
+        if storage.chunk.bio.tell():
+            storage.close_chunk()
+        storage.bio.flush()
+        self._chunk_stamp_ns = None
+        self._chunk_wall = time.monotonic()
 
     def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            self._writer.close()
+        with self._lock, _SignalsHeld():
+            if not self._closed:
+                self._closed = True
+                self._writer.close()
 
     def __enter__(self) -> BagRecorder:
         return self

@@ -28,6 +28,7 @@ from robot_io import ros
 GRID_TILES = f"{ros.PACKAGE}/msg/GridTiles"
 GRID_ENCODING = GRID_TILES + "+zlib"
 KEYFRAME_S = 10.0  # a grid goes out whole this often, whatever the subscribers
+MAX_GRID_BYTES = 1 << 28  # 256 MiB: a 16384 x 16384 grid; more is a corrupt message
 
 
 def zenoh_config(params: TransportParams, listen: tuple[str, ...] | None = None,
@@ -125,19 +126,38 @@ class TileDecoder:
         self.cells: np.ndarray | None = None
 
     def decode(self, payload: bytes) -> CSpaceGrid:
+        """The grid after this batch; a malformed batch raises FormatError and changes
+        nothing (tiles outside the grid, sizes that do not match, a zlib bomb)."""
         try:
-            data = zlib.decompress(payload)
+            inflate = zlib.decompressobj()
+            data = inflate.decompress(payload, MAX_GRID_BYTES)
+            if inflate.unconsumed_tail:
+                raise FormatError(f"grid tiles inflate to more than {MAX_GRID_BYTES} bytes")
             message = ros.typestore().deserialize_cdr(data, GRID_TILES)
+        except FormatError:
+            raise
         except Exception as problem:
             raise FormatError(f"malformed grid tiles: {problem}") from None
-        if message.reset or self.cells is None or self.cells.shape != (message.height,
-                                                                        message.width):
-            self.cells = np.full((message.height, message.width), -1, dtype=np.int8)
+        h, w = message.height, message.width
+        if h * w > MAX_GRID_BYTES or not (math.isfinite(message.resolution)
+                                          and message.resolution > 0):
+            raise FormatError(f"grid tiles: bad grid {w}x{h} at {message.resolution} m")
+        cells = self.cells
+        if message.reset or cells is None or cells.shape != (h, w):
+            cells = np.full((h, w), -1, dtype=np.int8)
+        else:
+            cells = cells.copy()  # the grid published last stays as it was
         for tile in message.tiles:
-            self.cells[tile.y:tile.y + tile.height, tile.x:tile.x + tile.width] = np.asarray(
+            if not (0 <= tile.x <= w - tile.width and 0 <= tile.y <= h - tile.height
+                    and len(tile.data) == tile.width * tile.height):
+                raise FormatError(f"grid tiles: a {tile.width}x{tile.height} tile at "
+                                  f"({tile.x}, {tile.y}) does not fit the {w}x{h} grid")
+            cells[tile.y:tile.y + tile.height, tile.x:tile.x + tile.width] = np.asarray(
                 tile.data, np.int8).reshape(tile.height, tile.width)
-        return CSpaceGrid(ros._seconds(message.header), float(message.resolution),
-                          message.origin_x, message.origin_y, self.cells)
+        grid = CSpaceGrid(ros._seconds(message.header), float(message.resolution),
+                          message.origin_x, message.origin_y, cells)
+        self.cells = cells
+        return grid
 
 
 class ZenohBridge(Node):

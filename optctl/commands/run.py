@@ -7,6 +7,7 @@ otherwise); the summary and, with ``--json``, one JSON object go to stdout.
 from __future__ import annotations
 
 import math
+import signal
 import sys
 
 from optctl.errors import UserError
@@ -86,6 +87,22 @@ def mission_from_args(args, world):
     return start, goals
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _interrupt_on_signals() -> dict:
+    """SIGINT and SIGTERM both unwind through ``stack.close()`` (the bag is closed cleanly)
+    and exit with status 130; SIGINT is set explicitly because a shell may start a
+    background job with it ignored. Returns the handlers to put back."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {signum: signal.signal(signum, _interrupt)
+            for signum in (signal.SIGINT, signal.SIGTERM)}
+
+
 def main(args) -> int:
     from optctl.output import emit
     from optctl.params import load_config
@@ -101,6 +118,11 @@ def main(args) -> int:
                            record=args.record, foxglove=args.foxglove,
                            foxglove_port=args.foxglove_port, distributed=args.distributed,
                            progress=None if args.quiet else sys.stderr)
-    summary = run_stack(config, world, goals, start, options)
+    previous = _interrupt_on_signals()
+    try:
+        summary = run_stack(config, world, goals, start, options)
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     emit(summary, args.json, text=summary_text(summary))
     return 0

@@ -9,6 +9,7 @@ optimal_length`` with x the column and y the row; the length is the optimal 8-co
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,12 +71,13 @@ def parse_map(text: str, file: str | None = None) -> np.ndarray:
     if len(rows) < height:
         raise FormatError(f"map has {len(rows)} rows, header says {height}", file,
                           body_start + len(rows))
-    blocked = np.empty((height, width), dtype=bool)
-    for r, row in enumerate(rows):
-        row = row.rstrip("\r")
+    rows = [row.rstrip("\r") for row in rows]
+    for r, row in enumerate(rows):  # before allocating: the header may claim any size
         if len(row) != width:
             raise FormatError(f"row has {len(row)} cells, header says {width}", file,
                               body_start + r + 1)
+    blocked = np.empty((height, width), dtype=bool)
+    for r, row in enumerate(rows):
         blocked[r] = [c not in PASSABLE for c in row]
     return blocked
 
@@ -99,6 +101,9 @@ def parse_scen(text: str, file: str | None = None) -> list[Scenario]:
             raise FormatError("fields 1 and 3-8 must be integers, 9 a number", file,
                               number) from None
         bucket, width, height, sx, sy, gx, gy = ints
+        if not (math.isfinite(length) and length >= 0):
+            raise FormatError(f"optimal length {parts[8]!r} is not a finite number >= 0",
+                              file, number)
         if not (0 <= sx < width and 0 <= gx < width and 0 <= sy < height and 0 <= gy < height):
             raise FormatError("start or goal outside the map", file, number)
         scenarios.append(Scenario(bucket, Path(parts[1]).name, width, height, sx, sy, gx, gy,

@@ -24,7 +24,8 @@ from optctl.messages import FixStatus, GpsFix
 
 MAX_LINE_BYTES = 256  # NMEA allows 82; proprietary sentences run longer
 KNOTS_TO_MPS = 1852.0 / 3600.0
-FALLBACK_HDOP = 2.0  # before any GGA says otherwise
+FALLBACK_HDOP = 2.0  # before any GGA says otherwise (or when it says nonsense)
+MAX_HDOP = 100.0  # the field is at most 99.9
 _DAY_S = 86400.0
 
 # GGA quality -> status; 0 (invalid), 6 (dead reckoning), 7 (manual), 8 (simulated) are no fix
@@ -52,7 +53,7 @@ class NmeaFix:
     track_deg: float        # clockwise from true north
 
     def message(self, stamp: float, uere_m: float) -> GpsFix:
-        hdop = self.hdop if math.isfinite(self.hdop) else FALLBACK_HDOP
+        hdop = self.hdop if 0 < self.hdop <= MAX_HDOP else FALLBACK_HDOP  # NaN fails too
         return GpsFix(stamp=stamp, latitude_deg=self.latitude_deg,
                       longitude_deg=self.longitude_deg, altitude_m=self.altitude_m,
                       status=self.status, hdop=self.hdop, satellites=self.satellites,
@@ -177,8 +178,8 @@ class NmeaDecoder:
                 self._zda(sentence)
             else:
                 counters.unsupported += 1
-        except (ValueError, TypeError, AttributeError):  # a field pynmea2 cannot convert
-            counters.parse_errors += 1
+        except (ValueError, TypeError, AttributeError, OverflowError):
+            counters.parse_errors += 1  # a field pynmea2 cannot convert, a year past 9999
         return None
 
     # -- sentences -----------------------------------------------------------------------

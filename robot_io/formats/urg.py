@@ -44,6 +44,8 @@ HALF_AXLE_M = 0.165
 COUNTS_PER_TURN = 2000
 LASER_OFFSET_M = 0.145
 METRES_PER_COUNT = 2 * math.pi * WHEEL_RADIUS_M / COUNTS_PER_TURN
+_INT32_MAX = np.iinfo(np.int32).max
+_INT64_MAX = np.iinfo(np.int64).max
 
 
 @dataclass(frozen=True)
@@ -84,11 +86,12 @@ def parse_urg(text: str, file: str = "") -> UrgLog:
             row = np.array(tokens[FIRST_RANGE_TOKEN:FIRST_RANGE_TOKEN + BEAMS], dtype=np.int64)
             stamp = int(tokens[0]) * 1e-6
             counts = int(tokens[2]), int(tokens[3])
-        except ValueError:
+        except (ValueError, OverflowError):  # not integers, or past int64 / float range
             skipped.append(number)
             continue
-        if (row < 0).any() or (stamps and stamp <= stamps[-1]):
-            skipped.append(number)  # negative range or time going backwards
+        if (row < 0).any() or (row > _INT32_MAX).any() or (stamps and stamp <= stamps[-1]) \
+                or max(abs(counts[0]), abs(counts[1])) > _INT64_MAX:
+            skipped.append(number)  # negative or absurd range, time going backwards
             continue
         stamps.append(stamp)
         left.append(counts[0])
