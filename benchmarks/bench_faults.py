@@ -30,6 +30,7 @@ import argparse
 import math
 import os
 import statistics
+import sys
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor
@@ -194,11 +195,21 @@ def main(argv=None) -> dict:
     runs = len(FAULTS) if args.quick else args.runs
     tasks = plan_runs(runs, worlds)
     wall = time.perf_counter()
+    results = []
+
+    def progress(r: dict) -> None:  # one line per run on stderr, as runs finish
+        results.append(r)
+        print(f"[{len(results)}/{len(tasks)}] seed {r['seed']} {r['fault']} {r['world']} "
+              f"{r['node']} collisions {r['collisions']} reached {r['reached']} "
+              f"unhandled {r['unhandled']} {r['error']}", file=sys.stderr, flush=True)
+
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers) as pool:
-            results = list(pool.map(one_run, tasks, [args.duration] * len(tasks)))
+            for r in pool.map(one_run, tasks, [args.duration] * len(tasks)):
+                progress(r)
     else:
-        results = [one_run(t, args.duration) for t in tasks]
+        for task in tasks:
+            progress(one_run(task, args.duration))
     wall = time.perf_counter() - wall
     by_type = summarize(results)
     faulted = [r for r in results if r["fault"] != "none"]

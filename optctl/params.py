@@ -41,6 +41,9 @@ class RobotProfile:
     footprint: tuple[tuple[float, float], ...] = param(
         ((0.7, 0.3), (-0.3, 0.3), (-0.3, -0.3), (0.7, -0.3)), lo=-5.0, hi=5.0,
         doc="polygon in base_link, metres (1.0 x 0.6 m wheelchair base, axle at x = 0)")
+    footprint_padding_m: float = param(0.1, lo=0.0, hi=2.0,
+                                       doc="clearance kept around the footprint in path and "
+                                           "command checks (pose-estimate error)")
     track_width_m: float = param(0.565, lo=0.05, hi=5.0)
     max_speed_mps: float = param(1.0, lo=0.0, hi=20.0, open_lo=True)
     max_spin_radps: float = param(1.2, lo=0.0, hi=10.0, open_lo=True)
@@ -474,6 +477,8 @@ class TransportParams:
     tls_root_ca: str = param("", doc="PEM file; with the two below enables tls/ endpoints")
     tls_certificate: str = param("")
     tls_private_key: str = param("")
+    access_control: str = param("", doc="JSON5 file: Zenoh's access_control section "
+                                "(rules, subjects, policies); empty: none")
 
 
 @dataclass(frozen=True)

@@ -253,7 +253,7 @@ class SpeedProfiler(Node):
         self.blocked = stop_at is not None
         self.blocked_at = stop_at
         if stale is not None:
-            stop_at = position  # brake now, within the limits, as for a close obstacle
+            stop_at = -math.inf  # brake now, within the limits, as for a close obstacle
         # at the path's end too: ruckig finishes its last jerk-limited ramp to rest
         speed, accel = self.follower.step(motion, position, stop_at)
         reason = (f"stale_{stale}" if stale else "obstacle" if self.blocked

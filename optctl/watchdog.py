@@ -27,15 +27,15 @@ class InputWatch:
     timeout_s: float
     valid: Callable[[Any], bool] | None = None
     fresh_time: float | None = None  # clock time of the newest usable data
-    _seen: float | None = None
+    _seen: int = 0  # deliveries looked at
 
     def age(self, now: float) -> float | None:
         """Seconds since the newest usable data; None while not watched (see module doc)."""
         sub = self.sub
         if sub.last_time is None:
             return None
-        if sub.last_time != self._seen:
-            self._seen = sub.last_time
+        if sub.received != self._seen:
+            self._seen = sub.received
             message = sub.last
             if self.valid is None or self.valid(message):
                 t = sub.last_time

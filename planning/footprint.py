@@ -23,6 +23,23 @@ from planning import segments as sg
 from planning.grid_search import disk_offsets, footprint_hits
 
 
+def padded(polygon: Sequence[tuple[float, float]], pad_m: float) -> np.ndarray:
+    """A convex polygon with every edge moved ``pad_m`` outward (corners stay sharp)."""
+    points = np.asarray(polygon, dtype=float)
+    if pad_m <= 0:
+        return points
+    area2 = np.sum(points[:, 0] * np.roll(points[:, 1], -1)
+                   - np.roll(points[:, 0], -1) * points[:, 1])
+    edges = np.roll(points, -1, axis=0) - points
+    normals = np.column_stack((edges[:, 1], -edges[:, 0])) * (1.0 if area2 > 0 else -1.0)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    out = np.empty_like(points)
+    for i in range(len(points)):  # vertex i joins edge i-1 and edge i
+        n0, n1 = normals[i - 1], normals[i]
+        out[i] = points[i] + pad_m * (n0 + n1) / (1.0 + float(n0 @ n1))
+    return out
+
+
 class FootprintChecker:
     """Footprint collision checks of poses and paths against C-space maps."""
 
@@ -39,7 +56,10 @@ class FootprintChecker:
     @classmethod
     def from_profile(cls, profile, lethal_cost: int = 100,
                      unknown_is_free: bool = True) -> FootprintChecker:
-        return cls(profile.footprint, profile.inscribed_radius_m, lethal_cost, unknown_is_free)
+        """The profile's footprint grown by ``footprint_padding_m`` (what the pose estimate
+        may be off by); the maps' inflation to undo stays the unpadded inscribed radius."""
+        return cls(padded(profile.footprint, profile.footprint_padding_m),
+                   profile.inscribed_radius_m, lethal_cost, unknown_is_free)
 
     def _samples(self, res: float):
         """Perimeter at a cell (the obstacles are whole cells), its front (edges facing

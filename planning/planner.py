@@ -180,7 +180,7 @@ class GridPlanner:
             c0, c1 = max(0, int(gx - tol)), min(cols, int(gx + tol) + 1)
             rr, cc = np.mgrid[r0:r1, c0:c1]
             d = np.hypot(cc + 0.5 - gx, rr + 0.5 - gy)
-            spin_margin = self._margins(grid)[-1]
+            spin_margin = self.margins(grid)[-1]
             ok = (self._clearance(grid, w)[r0:r1, c0:c1] > spin_margin) & (d <= tol)
             if ok.any():
                 i = np.argmin(np.where(ok, d, np.inf))
@@ -196,7 +196,7 @@ class GridPlanner:
         search_goal = target
         moved = math.hypot(target[0] * res + grid.origin_x - goal.x,
                            target[1] * res + grid.origin_y - goal.y)
-        _, side, spin = self._margins(grid)
+        _, side, spin = self.margins(grid)
         # first with room for the footprint's sides, then to spin anywhere, then without;
         # a failed search with a margin goes straight to the one without
         plan_margins, tried, reached_any = [side, spin, 0.0], [], False
@@ -228,7 +228,7 @@ class GridPlanner:
         points = result.waypoints * res + (grid.origin_x, grid.origin_y)
         # no path: go to the reachable pose nearest the goal, then follow the boundary, both
         # kept far enough from it that the footprint can spin anywhere on the way
-        reach = self._margins(grid)[-1]
+        reach = self.margins(grid)[-1]
         free = self._clearance(grid, w) > reach
         if free[int(start_xy[1]), int(start_xy[0])]:
             result = self._search.search(np.where(free, w, np.float32(np.inf)), start_xy,
@@ -252,14 +252,15 @@ class GridPlanner:
                           f"{near:.2f} m from the goal then {len(walk) - 1} cells of "
                           "boundary following", goal, estimated_time_s(segs))
 
-    def _margins(self, grid: CSpaceGrid) -> tuple[float, ...]:
+    def margins(self, grid: CSpaceGrid) -> tuple[float, ...]:
         """Extra clearances (m) to search with when a path's footprint check fails: none,
         enough for the footprint's sides on lines, enough to spin anywhere."""
         res = grid.resolution_m
-        r = self.profile.inscribed_radius_m
-        half_width = float(np.max(np.abs(np.asarray(self.profile.footprint)[:, 1])))
-        side = max(half_width - r, 0.0) + res
-        spin = max(self.profile.circumscribed_radius_m - r, 0.0) + res
+        r = self.profile.inscribed_radius_m  # what the maps are inflated by
+        footprint = self.checker.footprint  # as checked (padded for pose error)
+        # + 2 cells: the obstacles recovered behind the maps may be a cell too big
+        side = max(float(np.max(np.abs(footprint[:, 1]))) - r, 0.0) + 2 * res
+        spin = max(self.checker.circumscribed_radius_m - r, 0.0) + 2 * res
         return (0.0, side, spin)
 
     def _fit(self, grid, w, points, start_psi, goal_psi) -> tuple[PathSegment, ...]:

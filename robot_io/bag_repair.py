@@ -80,7 +80,6 @@ class _Counting:
 
 def scan_mcap(path: str | Path) -> Recovered:
     """Every schema, channel and message up to the first incomplete or corrupt record."""
-    from mcap.exceptions import McapError
     from mcap.records import Channel, Chunk, Footer, Message, Schema
     from mcap.stream_reader import StreamReader, breakup_chunk
 
@@ -108,11 +107,9 @@ def scan_mcap(path: str | Path) -> Recovered:
                 result.good_bytes = stream.position
                 if isinstance(record, Footer):
                     result.complete = True
-        except (McapError, FormatError, ValueError, EOFError) as problem:
-            # EndOfFile, bad magic, CRC mismatch, a record that runs past the end, ...
+        except Exception as problem:  # the first record that is not whole and sound ends it:
+            # mcap's EndOfFile/InvalidMagic/CRC errors, struct or zstd errors on garbage
             result.stop_reason = f"{type(problem).__name__}: {problem}".rstrip(": ")
-        except Exception as problem:  # struct/zstd/lz4 errors on a garbled record
-            result.stop_reason = f"{type(problem).__name__}: {problem}"
     if not result.channels and not result.messages and result.good_bytes == 0:
         raise FormatError(f"not an MCAP file ({result.stop_reason})", str(file))
     return result

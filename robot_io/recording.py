@@ -31,14 +31,36 @@ FLUSH_S = 0.5
 _HELD_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
+_writing = threading.local()  # depth of bag writes in progress in this thread
+_deferred: list[int] = []  # signals that arrived during a write in the main thread
+
+
+def interrupt_handler(signum, frame) -> None:
+    """SIGINT/SIGTERM -> KeyboardInterrupt, but never in the middle of a bag write: one
+    that arrives there is raised when the write ends (``optctl run`` installs this)."""
+    if getattr(_writing, "depth", 0):
+        _deferred.append(signum)
+        return
+    raise KeyboardInterrupt
+
+
 class _SignalsHeld:
-    """Blocks SIGINT/SIGTERM in this thread for a few lines; Python runs the handler after."""
+    """A bag write that an interrupt must not split. Python runs signal handlers in the
+    main thread whichever thread the OS picked, so blocking the signals here covers the
+    default handler of a single-threaded program and :func:`interrupt_handler` covers
+    the rest (Zenoh's and Foxglove's own threads)."""
 
     def __enter__(self):
         self._old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+        _writing.depth = getattr(_writing, "depth", 0) + 1
 
-    def __exit__(self, *exc):
+    def __exit__(self, kind, *exc):
+        _writing.depth -= 1
         signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
+        if not _writing.depth and _deferred:
+            _deferred.clear()
+            if kind is None:
+                raise KeyboardInterrupt
 
 
 def ros_topic(topic: str) -> str:

@@ -52,7 +52,26 @@ def zenoh_config(params: TransportParams, listen: tuple[str, ...] | None = None,
                     "connect_private_key": params.tls_private_key,
                     "enable_mtls": True}
         config.insert_json5("transport/link/tls", json.dumps(tls))
+    if params.access_control:
+        _insert_file(config, "access_control", params.access_control)
     return config
+
+
+def _insert_file(config, key: str, path: str) -> None:
+    """A JSON5 file as one section of the Zenoh config; a bad file is the user's to fix."""
+    import zenoh
+
+    try:
+        with open(path, encoding="utf-8") as stream:
+            text = stream.read()
+    except (OSError, UnicodeDecodeError) as problem:
+        raise UserError(f"transport.{key}: cannot read {path}: {problem}") from None
+    try:
+        config.insert_json5(key, text)
+    except zenoh.ZError as problem:
+        reason = str(problem).split(" at /")[0]
+        raise UserError(f"transport.{key}: {path} is not a valid Zenoh {key} section: "
+                        f"{reason}") from None
 
 
 def open_session(params: TransportParams, **endpoints):

@@ -158,8 +158,9 @@ def test_unreachable_goal_gives_partial_path_and_boundary_following():
     free_dist = ndimage.distance_transform_edt(grid.cells < 100) * RES
     near = free_dist[(poses[k:, 1] / RES).astype(int), (poses[k:, 0] / RES).astype(int)]
     assert d_goal[k] < 2.0 and k < len(poses) - 10
-    # the walk follows the box at the clearance where the footprint can spin (~0.5 m)
-    assert near.min() > 0.4 and near.max() < 0.65
+    # the walk follows the box at the clearance where the footprint can spin anywhere
+    spin_margin = node.core.margins(grid)[-1]
+    assert spin_margin - RES <= near.min() and near.max() <= spin_margin + 2 * RES
     travelled = np.sum(np.hypot(*np.diff(poses[k:, :2], axis=0).T))
     assert travelled > 1.0
     # a later map opens the box: the retry finds a full path

@@ -203,3 +203,15 @@ def test_repair_of_truncated_file_keeps_complete_chunks(tmp_path):
         assert _rosbags_count(out)[0] == len(got)
         previous = len(got)
     assert previous >= 0.8 * len(whole)  # 95 % of the file: only the cut chunk is lost
+
+
+def test_interrupt_during_a_write_waits_for_its_end():
+    from robot_io import recording
+
+    finished = []
+    with pytest.raises(KeyboardInterrupt), recording._SignalsHeld():  # as a write holds
+        recording.interrupt_handler(signal.SIGTERM, None)  # arrives mid-write
+        finished.append("write")
+    assert finished == ["write"]
+    with pytest.raises(KeyboardInterrupt):  # between writes: at once
+        recording.interrupt_handler(signal.SIGINT, None)

@@ -87,19 +87,18 @@ def mission_from_args(args, world):
     return start, goals
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def _interrupt_on_signals() -> dict:
-    """SIGINT and SIGTERM both unwind through ``stack.close()`` (the bag is closed cleanly)
-    and exit with status 130; SIGINT is set explicitly because a shell may start a
-    background job with it ignored. Returns the handlers to put back."""
+    """SIGINT and SIGTERM both unwind through ``stack.close()`` (the bag is closed cleanly,
+    never in the middle of a message) and exit with status 130; SIGINT is set explicitly
+    because a shell may start a background job with it ignored. Returns the handlers to
+    put back."""
     import threading
+
+    from robot_io.recording import interrupt_handler
 
     if threading.current_thread() is not threading.main_thread():
         return {}
-    return {signum: signal.signal(signum, _interrupt)
+    return {signum: signal.signal(signum, interrupt_handler)
             for signum in (signal.SIGINT, signal.SIGTERM)}
 
 

@@ -209,12 +209,13 @@ class NmeaDecoder:
         if status is None or position is None:
             self.counters.no_fix += 1
             return None
-        self.counters.fixes += 1
         time_of_day = _seconds_of_day(sentence.timestamp)
-        return NmeaFix(kind, self._utc(time_of_day),
-                       math.nan if time_of_day is None else time_of_day, position[0],
-                       position[1], self._altitude_m, status, self._hdop, self._satellites,
-                       self._speed_mps, self._track_deg)
+        fix = NmeaFix(kind, self._utc(time_of_day),
+                      math.nan if time_of_day is None else time_of_day, position[0],
+                      position[1], self._altitude_m, status, self._hdop, self._satellites,
+                      self._speed_mps, self._track_deg)
+        self.counters.fixes += 1  # only once the fix is built: a bad field raises above
+        return fix
 
     def _gga(self, sentence) -> NmeaFix | None:
         quality = int(sentence.gps_qual or 0)
@@ -230,9 +231,9 @@ class NmeaDecoder:
         return self._fix("GGA", sentence, status)
 
     def _rmc(self, sentence) -> NmeaFix | None:
-        if sentence.datestamp is not None:
-            self._date = sentence.datestamp
-            self._last_time_of_day = _seconds_of_day(sentence.timestamp)
+        date, time_of_day = sentence.datestamp, _seconds_of_day(sentence.timestamp)
+        if isinstance(date, dt.date):  # pynmea2 hands back the raw text it cannot parse
+            self._date, self._last_time_of_day = date, time_of_day
         status = None
         void = self._void_epoch is not None and \
             self._void_epoch == _seconds_of_day(sentence.timestamp)
@@ -252,8 +253,8 @@ class NmeaDecoder:
 
     def _zda(self, sentence) -> None:
         if sentence.year and sentence.month and sentence.day:
-            self._date = dt.date(int(sentence.year), int(sentence.month), int(sentence.day))
-            self._last_time_of_day = _seconds_of_day(sentence.timestamp)
+            date = dt.date(int(sentence.year), int(sentence.month), int(sentence.day))
+            self._date, self._last_time_of_day = date, _seconds_of_day(sentence.timestamp)
 
 
 class EpochFilter:
