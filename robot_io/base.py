@@ -20,19 +20,14 @@ from optctl.errors import UserError
 from optctl.messages import RawOdometry, VelocityCommand
 from optctl.node import Node
 from optctl.params import DriversParams, RobotProfile
+from robot_io.diff_drive import wheel_split
 
 
 def wheel_speeds(speed: float, spin: float, profile: RobotProfile) -> tuple[float, float]:
     """(left, right) wheel ground speeds for a body command within the profile's limits."""
     speed = min(max(speed, -profile.max_speed_mps), profile.max_speed_mps)
     spin = min(max(spin, -profile.max_spin_radps), profile.max_spin_radps)
-    half = profile.track_width_m / 2
-    left, right = speed - spin * half, speed + spin * half
-    peak = max(abs(left), abs(right))
-    if peak > profile.max_wheel_speed_mps:
-        scale = profile.max_wheel_speed_mps / peak
-        left, right = left * scale, right * scale
-    return left, right
+    return wheel_split(speed, spin, profile.track_width_m, profile.max_wheel_speed_mps)
 
 
 class Motors(Protocol):

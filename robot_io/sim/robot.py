@@ -21,6 +21,7 @@ import numpy as np
 from optctl.messages import GroundTruth, VelocityCommand
 from optctl.node import Node
 from optctl.params import RobotProfile, SimParams
+from robot_io.diff_drive import wheel_split
 from robot_io.sim.world import World
 
 DEADMAN_S = 0.25  # a command older than this stops the wheels (a lost link must not run on)
@@ -90,13 +91,7 @@ class DiffDriveModel:
 
     def wheel_commands(self, speed_cmd: float, spin_cmd: float) -> tuple[float, float]:
         """(left, right) wheel speeds for a body command, scaled into the wheel limit."""
-        half = self.track_m / 2
-        left, right = speed_cmd - spin_cmd * half, speed_cmd + spin_cmd * half
-        peak = max(abs(left), abs(right))
-        if peak > self.wheel_limit_mps:
-            scale = self.wheel_limit_mps / peak
-            left, right = left * scale, right * scale
-        return left, right
+        return wheel_split(speed_cmd, spin_cmd, self.track_m, self.wheel_limit_mps)
 
     def _wheel(self, current: float, target: float, dt: float) -> float:
         if self.lag_s > 0:
