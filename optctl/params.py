@@ -139,7 +139,7 @@ class SimParams:
     """The simulated robot and world (``robot_io.sim``)."""
 
     physics_rate_hz: float = param(100.0, lo=1.0, hi=10000.0)
-    camera_rate_hz: float = param(5.0, lo=0.0, hi=240.0, open_lo=True,
+    camera_rate_hz: float = param(2.0, lo=0.0, hi=240.0, open_lo=True,
                                   doc="simulated camera frames per second (rendering is "
                                       "the costliest part of a simulated run)")
     actuator_lag_s: float = param(0.1, lo=0.0, hi=5.0, doc="first-order wheel-speed lag")

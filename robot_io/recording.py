@@ -24,6 +24,7 @@ from typing import Any
 
 from optctl.bus import Bus
 from optctl.errors import FormatError, UserError
+from optctl.messages import Image
 from robot_io import ros
 
 #: a chunk is closed and flushed to disk at least this often (message stamps or wall clock)
@@ -71,7 +72,9 @@ class BagRecorder:
     """Writes every message published on a bus (or the chosen topics) to a bag folder."""
 
     def __init__(self, path: str | Path, topics: Iterable[str] | None = None,
-                 overwrite: bool = False):
+                 overwrite: bool = False, compress_images: bool = True):
+        """Images go to ``<topic>/compressed`` as sensor_msgs/CompressedImage unless
+        ``compress_images`` is False (raw frames are ~1 MB each: most of a bag)."""
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         self.path = Path(path)
@@ -80,6 +83,7 @@ class BagRecorder:
                 raise UserError(f"{self.path} exists; choose another name or remove it")
             shutil.rmtree(self.path) if self.path.is_dir() else self.path.unlink()
         self.topics = None if topics is None else {t.lstrip("/") for t in topics}
+        self.compress_images = compress_images
         self._writer = Writer(self.path, version=8, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
         self._connections: dict[tuple[str, str], Any] = {}
@@ -100,7 +104,11 @@ class BagRecorder:
         if type(message) not in ros.CONVERSIONS:
             self.skipped[topic] = self.skipped.get(topic, 0) + 1
             return
-        ros_type, data = ros.serialize(message)
+        if isinstance(message, Image) and self.compress_images:
+            topic += ros.COMPRESSED_SUFFIX
+            ros_type, data = ros.serialize_compressed(message)
+        else:
+            ros_type, data = ros.serialize(message)
         stamp_ns = max(0, int(round(getattr(message, "stamp", 0.0) * 1e9)))
         with self._lock, _SignalsHeld():
             if self._closed:
@@ -141,6 +149,15 @@ class BagRecorder:
         self.close()
 
 
+def local_topic(topic: str, msgtype: str) -> str:
+    """The topic optctl's nodes use for a bag topic: no slash, and an image recorded on
+    ``<topic>/compressed`` is read back on ``<topic>``."""
+    topic = topic.lstrip("/")
+    if msgtype == ros.COMPRESSED_IMAGE.ros_type and topic.endswith(ros.COMPRESSED_SUFFIX):
+        topic = topic[: -len(ros.COMPRESSED_SUFFIX)]
+    return topic
+
+
 def read_bag(path: str | Path, topics: Iterable[str] | None = None
              ) -> Iterator[tuple[str, float, Any]]:
     """(topic without slash, stamp in s, optctl message) in time order."""
@@ -149,16 +166,17 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None
     path = Path(path)
     if not path.exists():
         raise UserError(f"bag {path} does not exist")
-    wanted = None if topics is None else {ros_topic(t) for t in topics}
+    wanted = None if topics is None else {t.lstrip("/") for t in topics}
     try:
         reader = Reader(path)
         reader.open()
     except Exception as problem:
         raise FormatError(f"cannot open bag: {problem}", str(path)) from None
     try:
-        connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        connections = [c for c in reader.connections
+                       if wanted is None or local_topic(c.topic, c.msgtype) in wanted]
         for connection, timestamp, data in reader.messages(connections=connections):
-            topic = connection.topic.lstrip("/")
+            topic = local_topic(connection.topic, connection.msgtype)
             kind = ros.kind_for(topic, connection.msgtype)
             if kind is None:
                 continue
@@ -172,7 +190,6 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None
         reader.close()
 
 
-
 def bag_summary(path: str | Path) -> dict:
     """Message counts per topic and the time span, from the bag's index (nothing decoded)."""
     from rosbags.rosbag2 import Reader
@@ -182,8 +199,8 @@ def bag_summary(path: str | Path) -> dict:
         raise UserError(f"bag {path} does not exist")
     try:
         with Reader(path) as reader:
-            topics = {c.topic.lstrip("/"): c.msgcount for c in reader.connections}
-            types = {c.topic.lstrip("/"): c.msgtype for c in reader.connections}
+            topics = {local_topic(c.topic, c.msgtype): c.msgcount for c in reader.connections}
+            types = {local_topic(c.topic, c.msgtype): c.msgtype for c in reader.connections}
             return {"topics": topics, "types": types, "start_s": reader.start_time * 1e-9,
                     "end_s": reader.end_time * 1e-9, "messages": reader.message_count}
     except Exception as problem:

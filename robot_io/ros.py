@@ -220,6 +220,33 @@ def _image_from(msg) -> m.Image:
                    msg.encoding, msg.header.frame_id)
 
 
+def _compressed_to(msg: m.Image, quality: int = 90):
+    """sensor_msgs/CompressedImage (image_transport's ``compressed``): JPEG for colour,
+    PNG (lossless) for anything else."""
+    import cv2
+
+    data = np.asarray(msg.data, np.uint8)
+    jpeg = msg.encoding == "bgr8" and data.ndim == 3
+    ok, encoded = cv2.imencode(".jpg" if jpeg else ".png", data,
+                               [cv2.IMWRITE_JPEG_QUALITY, quality] if jpeg else [])
+    if not ok:
+        raise FormatError(f"cannot compress a {msg.encoding} image of shape {data.shape}")
+    return _t("sensor_msgs/msg/CompressedImage")(
+        header=_header(msg.stamp, msg.frame_id),
+        format=f"{msg.encoding}; {'jpeg' if jpeg else 'png'} compressed",
+        data=encoded.ravel())
+
+
+def _compressed_from(msg) -> m.Image:
+    import cv2
+
+    image = cv2.imdecode(np.asarray(msg.data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise FormatError("compressed image data that OpenCV cannot decode")
+    encoding = msg.format.split(";")[0].strip() or ("bgr8" if image.ndim == 3 else "mono8")
+    return m.Image(_seconds(msg.header), image, encoding, msg.header.frame_id)
+
+
 def _segment_to(seg: m.PathSegment):
     return _t(f"{PACKAGE}/msg/PathSegment")(
         seg_type=int(seg.seg_type),
@@ -356,10 +383,23 @@ CONVERSIONS: dict[type, Conversion] = {
 }
 
 
+#: how a bag stores images (``<topic>/compressed``, as image_transport does)
+COMPRESSED_IMAGE = Conversion("sensor_msgs/msg/CompressedImage", _compressed_to,
+                              _compressed_from)
+COMPRESSED_SUFFIX = "/compressed"
+
+
+def serialize_compressed(image: m.Image) -> tuple[str, bytes]:
+    ros_msg = COMPRESSED_IMAGE.to_ros(image)
+    return COMPRESSED_IMAGE.ros_type, bytes(typestore().serialize_cdr(
+        ros_msg, COMPRESSED_IMAGE.ros_type))
+
+
 # The optctl class to rebuild from a ROS type; nav_msgs/Odometry is both the pose estimate
 # and the simulator's ground truth, told apart by topic.
 _KIND_BY_TYPE = {c.ros_type: kind for kind, c in CONVERSIONS.items()
                  if kind is not m.GroundTruth}
+_KIND_BY_TYPE[COMPRESSED_IMAGE.ros_type] = m.Image
 _KIND_BY_TOPIC = {"sim/ground_truth": m.GroundTruth}
 
 
@@ -388,6 +428,8 @@ def deserialize(data: bytes, ros_type: str, kind: type, stamp: float = 0.0) -> A
     Malformed bytes raise :class:`FormatError` (never a decoder's internal error).
     """
     conversion = CONVERSIONS[kind]
+    if kind is m.Image and ros_type == COMPRESSED_IMAGE.ros_type:
+        conversion = COMPRESSED_IMAGE
     if conversion.ros_type != ros_type:
         raise FormatError(f"{ros_type} cannot be read as {kind.__name__}")
     try:

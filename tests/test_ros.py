@@ -82,3 +82,22 @@ def test_occupancy_grid_layout_is_row_major_from_origin():
 def test_malformed_cdr_raises_format_error(junk):
     with pytest.raises(FormatError):
         deserialize(junk, "optctl_msgs/msg/PathList", m.PathList)
+
+
+def test_images_are_stored_compressed_and_read_back():
+    from robot_io.ros import COMPRESSED_IMAGE, serialize_compressed
+
+    rng = np.random.default_rng(0)
+    mono = m.Image(1.0, rng.integers(0, 255, (48, 64)), "mono8", "cam")
+    ros_type, data = serialize_compressed(mono)
+    back = deserialize(data, ros_type, m.Image)
+    assert ros_type == COMPRESSED_IMAGE.ros_type and back.encoding == "mono8"
+    assert np.array_equal(back.data, mono.data)  # PNG: lossless
+    smooth = np.zeros((48, 64, 3), np.uint8)
+    smooth[:, :, 1] = np.linspace(0, 200, 64).astype(np.uint8)
+    colour = m.Image(2.0, smooth)
+    ros_type, data = serialize_compressed(colour)
+    back = deserialize(data, ros_type, m.Image)
+    assert back.data.shape == smooth.shape and back.stamp == 2.0
+    assert np.abs(back.data.astype(int) - smooth).mean() < 2.0  # JPEG, quality 90
+    assert len(data) < smooth.nbytes / 4

@@ -52,12 +52,14 @@ def test_recorded_bag_lists_the_topics_with_sensible_counts(recorded):
     assert 395 <= counts["cmd_vel"] <= 402 and 395 <= counts["pose_actual"] <= 402
     assert counts["path_list"] >= 1
     assert 14 <= counts["cspace/lidar"] <= 18 and counts["cspace/sonar"] >= 14
+    assert 15 <= counts["camera/image"] <= 17  # the simulated camera at 2 Hz
     types = bag_summary(bag)["types"]
     assert types["scan"] == "sensor_msgs/msg/LaserScan"
     assert types["cspace/lidar"] == "nav_msgs/msg/OccupancyGrid"
     assert types["pose_actual"] == "nav_msgs/msg/Odometry"
     assert types["cmd_vel"] == "geometry_msgs/msg/Twist"
     assert types["path_list"] == "optctl_msgs/msg/PathList"
+    assert types["camera/image"] == "sensor_msgs/msg/CompressedImage"  # /camera/image/compressed
 
 
 def test_bag_opens_with_plain_mcap_readers(recorded):
