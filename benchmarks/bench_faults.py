@@ -65,9 +65,10 @@ WORLDS = ("igvc", "room", "clutter")
 STOP_STATES = ("stale_", "blocked")
 
 
-def plan_runs(runs: int, worlds=WORLDS) -> list[tuple[int, str, str, str]]:
+def plan_runs(runs: int, worlds=WORLDS,
+              types=tuple(FAULTS)) -> list[tuple[int, str, str, str]]:
     """(seed, fault type, world, node to raise) for ``runs`` runs, types and worlds mixed."""
-    types = list(FAULTS)
+    types = list(types)
     out = []
     for i in range(runs):
         kind = types[i % len(types)]
@@ -183,17 +184,22 @@ def main(argv=None) -> dict:
     parser.add_argument("--worlds", default=",".join(WORLDS),
                         help=f"comma-separated, from {', '.join(MISSIONS)} "
                              f"(default {','.join(WORLDS)})")
+    parser.add_argument("--faults", default=",".join(FAULTS),
+                        help="comma-separated fault types (default: all, 'none' included)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="parallel processes (default 2)")
     args = parser.parse_args(argv)
     from optctl.params import Config
 
+    types = tuple(f for f in args.faults.split(",") if f)
+    if set(types) - set(FAULTS) or not types:
+        parser.error(f"--faults: choose from {', '.join(FAULTS)}")
     worlds = tuple(w for w in args.worlds.split(",") if w)
     unknown = set(worlds) - set(MISSIONS)
     if unknown or not worlds:
         parser.error(f"--worlds: unknown {', '.join(sorted(unknown)) or '(none given)'}")
-    runs = len(FAULTS) if args.quick else args.runs
-    tasks = plan_runs(runs, worlds)
+    runs = len(types) if args.quick else args.runs
+    tasks = plan_runs(runs, worlds, types)
     wall = time.perf_counter()
     results = []
 

@@ -104,6 +104,12 @@ class GoalRecord:
     final_path: PathList | None = None
 
 
+def _lateral(x: float, y: float, state: CrawlerState) -> float:
+    """Signed offset of (x, y) from the desired pose, across the desired heading."""
+    return (-(x - state.x_des) * math.sin(state.psi_des)
+            + (y - state.y_des) * math.cos(state.psi_des))
+
+
 @dataclass
 class RunMonitor:
     """Figures of a run, from topics: goals, collisions, lateral error, plans, fallbacks."""
@@ -126,6 +132,9 @@ class RunMonitor:
     stopped_since_s: float | None = None
     partial_stall_s: float = 8.0
     has_truth: bool = False
+    pose: PoseEstimate | None = None
+    max_estimate_error_m: float = 0.0  # pose estimate vs. the simulator's truth
+    max_tracking_error_m: float = 0.0  # the estimate's lateral offset: what steering sees
 
     def attach(self, bus: Bus) -> RunMonitor:
         bus.on("sim/ground_truth", self._truth)
@@ -154,6 +163,10 @@ class RunMonitor:
 
     def _pose(self, pose: PoseEstimate) -> None:
         """Without a simulator (replay, hardware) the estimate stands in for the truth."""
+        self.pose = pose
+        if self.has_truth and pose.is_finite and self.truth is not None:
+            self.max_estimate_error_m = max(self.max_estimate_error_m, math.hypot(
+                pose.x - self.truth.x, pose.y - self.truth.y))
         if not self.has_truth and pose.is_finite:
             self._observe(GroundTruth(pose.stamp, pose.x, pose.y, pose.psi, pose.speed,
                                       pose.spin))
@@ -163,10 +176,13 @@ class RunMonitor:
         truth = self.truth
         if truth is None or state.seg_type == SegType.SPIN_IN_PLACE:
             return
-        lateral = (-(truth.x - state.x_des) * math.sin(state.psi_des)
-                   + (truth.y - state.y_des) * math.cos(state.psi_des))
-        self.max_lateral_error_m = max(self.max_lateral_error_m, abs(lateral))
+        self.max_lateral_error_m = max(self.max_lateral_error_m,
+                                       abs(_lateral(truth.x, truth.y, state)))
         self.lateral_samples += 1
+        pose = self.pose
+        if pose is not None and pose.is_finite:
+            self.max_tracking_error_m = max(self.max_tracking_error_m,
+                                            abs(_lateral(pose.x, pose.y, state)))
 
     def _goal(self, goal: PoseGoal) -> None:
         self.current_goal = goal
@@ -382,6 +398,8 @@ def summarize(stack: Stack, config: Config, sim_time_s: float, wall_s: float) ->
         "wall_time_s": round(wall_s, 3),
         "real_time_factor": round(sim_time_s / wall_s, 2) if wall_s > 0 else None,
         "max_lateral_error_m": round(monitor.max_lateral_error_m, 4),
+        "max_tracking_error_m": round(monitor.max_tracking_error_m, 4),
+        "max_estimate_error_m": round(monitor.max_estimate_error_m, 4),
         "replans": monitor.replans,
         "plans": monitor.plans,
         "optimal_time_ratio": None if ratio is None else round(ratio, 3),
