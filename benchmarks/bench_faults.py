@@ -14,10 +14,10 @@ run and no fault here concerns it) from a world's start to its first goal, cappe
 - ``unhandled_exceptions``: node failures the executor caught that were not injected on
   purpose, plus any exception escaping a run.
 
-A pop-up barrel appears on the path, ahead of the footprint by ``gap = v * 0.6 s + 1.2 *
-v^2 / (2 * max_decel)`` at speed ``v``: closer than the profiler's look-ahead (braking
-distance + margins), but a stop at full deceleration after the stack's reaction time can
-avoid it. Closer than ``v^2 / (2 * max_decel)`` a contact is unavoidable, so the benchmark
+A pop-up barrel appears on the path while the robot cruises, ahead of the footprint by
+``gap = v * 0.5 s + 1.2 * v^2 / (2 * max_decel)`` at speed ``v``: closer than the
+profiler's look-ahead (braking distance + margins), but a stop at full deceleration after
+the stack's reaction time can avoid it. Closer than ``v^2 / (2 * max_decel)`` a contact is unavoidable, so the benchmark
 does not place pop-ups there. Each pop-up's gap, braking distance and actual stop are listed.
 
     python -m benchmarks.bench_faults [--json] [--runs 208] [--quick] [--duration 35]

@@ -510,8 +510,8 @@ class FaultParams:
     raise_s: float = param(1.5, lo=0.0, hi=1e4, doc="... for this long")
     popup_speed_mps: float = param(0.0, lo=0.0, hi=20.0,
                                    doc="pop-up obstacle ahead on the path once the robot "
-                                       "drives this fast on a line (0: none)")
-    popup_reaction_s: float = param(0.6, lo=0.0, hi=10.0,
+                                       "cruises this fast on a line (0: none)")
+    popup_reaction_s: float = param(0.5, lo=0.0, hi=10.0,
                                     doc="gap = speed * this + popup_braking_factor * "
                                         "speed^2 / (2 max_decel) ...")
     popup_braking_factor: float = param(1.2, lo=0.0, hi=100.0,

@@ -154,8 +154,9 @@ def test_popup_inside_the_lookahead_gets_a_stop_short_of_it():
     (event,) = injector.report()
     assert event["speed_mps"] >= 0.8 and "blocked" in stopped
     braking = event["speed_mps"] ** 2 / (2 * CONFIG.robot.max_decel_mps2)
-    assert event["gap_m"] == pytest.approx(0.6 * event["speed_mps"] + 1.2 * braking,
-                                           abs=1e-3)
+    p = FaultParams()
+    assert event["gap_m"] == pytest.approx(
+        p.popup_reaction_s * event["speed_mps"] + p.popup_braking_factor * braking, abs=1e-3)
     assert not event["contact"] and event["min_clearance_m"] > 0.05
     assert stack.simulation.collisions == 0
     assert event["stop_m"] is not None and event["stop_m"] < event["gap_m"]

@@ -42,6 +42,27 @@ def collect(bag: str) -> dict:
     return data
 
 
+def _frame(ax, data: dict, grid) -> None:
+    """Zoom to what the run saw and drove (the map's known cells, the track, the goals)."""
+    import numpy as np
+
+    xs, ys = [], []
+    if grid is not None and (grid.cells >= 0).any():
+        rows, cols = np.nonzero(grid.cells >= 0)
+        x, y = grid.cell_center(cols, rows)
+        xs += [x.min(), x.max()]
+        ys += [y.min(), y.max()]
+    for _, x, y in data["truth"] or data["pose"]:
+        xs.append(x)
+        ys.append(y)
+    for goal in data["goals"].values():
+        xs += [g.x for g in goal.alternatives]
+        ys += [g.y for g in goal.alternatives]
+    if xs:
+        ax.set_xlim(min(xs) - 2.0, max(xs) + 2.0)
+        ax.set_ylim(min(ys) - 2.0, max(ys) + 2.0)
+
+
 def draw(data: dict, profile, out: Path) -> None:
     import matplotlib
 
@@ -87,6 +108,7 @@ def draw(data: dict, profile, out: Path) -> None:
             ax.plot(g.x, g.y, "*", color="gold", mec="k", ms=14,
                     label=None if "goal" in drawn else "goals")
             drawn.add("goal")
+    _frame(ax, data, grid)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m] (east)")
     ax.set_ylabel("y [m] (north)")

@@ -11,7 +11,7 @@ Faults sit around the simulated devices and the topics, never inside the stack's
   a failed status, so steering must fall back to Newman's law and count it);
 - ``raise_node`` makes a node's ``step`` raise :class:`InjectedFault` for ``raise_s``;
 - world faults add obstacles to the run's world: a barrel that pops up on the path closer
-  than the profiler's look-ahead (``popup_*``) and one that crosses the path ahead
+  than the profiler's look-ahead, at cruise (``popup_*``) and one that crosses the path ahead
   (``crossing_*``); :class:`FaultInjector` reports each with the stop it got.
 
 Every fault acts in one window whose start is drawn in [onset_min_s, onset_max_s]; world
@@ -161,6 +161,8 @@ class FaultInjector(Node):
         self.delayed: list[tuple[float, str, object]] = []
         self._world_dynamic = simulation.world.dynamic
         self._followed: list[dict] = []
+        self._speed: tuple[float, float] | None = None  # (time, true speed) last step
+        self.accel = 0.0  # true acceleration, from the last two steps
         self.clock = lambda: 0.0
 
     @property
@@ -295,6 +297,10 @@ class FaultInjector(Node):
                 self.bus.publish(topic, message)
         for path in self.path_in.take():
             self.paths = {path.path_id: tuple(path.segments)}
+        speed = self.simulation.robot.state.speed
+        if self._speed is not None and now > self._speed[0]:
+            self.accel = (speed - self._speed[1]) / (now - self._speed[0])
+        self._speed = (now, speed)
         for kind in ("popup", "crossing"):
             window = self.windows.get(kind)
             if window is not None and window.active(now) and self._place(kind, now):
@@ -328,7 +334,8 @@ class FaultInjector(Node):
         truth = self.simulation.robot.state
         speed = truth.speed
         if kind == "popup":
-            if speed < p.popup_speed_mps:
+            # at cruise: braking from an acceleration would first need a jerk-limited ramp
+            if speed < p.popup_speed_mps or abs(self.accel) > 0.05:
                 return False
             braking = speed * speed / (2 * self.profile.max_decel_mps2)
             gap = speed * p.popup_reaction_s + p.popup_braking_factor * braking
