@@ -17,8 +17,9 @@ run and no fault here concerns it) from a world's start to its first goal, cappe
 A pop-up barrel appears on the path while the robot cruises, ahead of the footprint by
 ``gap = v * 0.5 s + 1.2 * v^2 / (2 * max_decel)`` at speed ``v``: closer than the
 profiler's look-ahead (braking distance + margins), but a stop at full deceleration after
-the stack's reaction time can avoid it. Closer than ``v^2 / (2 * max_decel)`` a contact is unavoidable, so the benchmark
-does not place pop-ups there. Each pop-up's gap, braking distance and actual stop are listed.
+the stack's reaction time can avoid it. Closer than ``v^2 / (2 * max_decel)`` a contact
+is unavoidable, so the benchmark does not place pop-ups there. Each pop-up's gap, braking
+distance and actual stop are listed.
 
     python -m benchmarks.bench_faults [--json] [--runs 208] [--quick] [--duration 35]
                                       [--worlds igvc,room,clutter] [--workers 2]

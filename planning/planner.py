@@ -39,7 +39,8 @@ from planning.grid_search import GridSearch, line_cost
 class PlanResult:
     """What one planning call produced; ``segments`` is empty unless a path was found."""
 
-    state: str  # ok, goal_moved, partial, goal_blocked, goal_off_map, start_blocked, ...
+    state: str  # ok, goal_moved, partial, goal_blocked, goal_off_map, start_blocked,
+    # start_off_map, invalid_goal, invalid_start, no_map
     segments: tuple[PathSegment, ...] = ()
     detail: str = ""
     goal: Goal | None = None
@@ -221,10 +222,9 @@ class GridPlanner:
                     state = "goal_moved"
                     detail = f"goal moved {moved:.3f} m to the nearest free pose; " + detail
                 return PlanResult(state, segs, detail, goal, estimated_time_s(segs))
-        if reached_any:
-            return PlanResult("footprint_blocked", detail="a path exists for the robot's "
-                              "centre but the footprint collides on every one tried "
-                              f"(margins {', '.join(f'{m:.2f}' for m in tried)} m)", goal=goal)
+        why = ("the footprint collides on every way the robot's centre could take (margins "
+               f"{', '.join(f'{m:.2f}' for m in tried)} m)") if reached_any else \
+            "no path to the goal in the map"
         points = result.waypoints * res + (grid.origin_x, grid.origin_y)
         # no path: go to the reachable pose nearest the goal, then follow the boundary, both
         # kept far enough from it that the footprint can spin anywhere on the way
@@ -234,6 +234,12 @@ class GridPlanner:
             result = self._search.search(np.where(free, w, np.float32(np.inf)), start_xy,
                                          search_goal, heuristic_weight=self.params.heuristic_weight)
             points = result.waypoints * res + (grid.origin_x, grid.origin_y)
+            if result.reached:  # the goal itself is roomy: this way the footprint may fit
+                segs = sg.concatenate(prefix, self._fit(grid, w, points, start[2], goal.psi))
+                if not math.isfinite(self.first_blocked_m(grid, segs)):
+                    return PlanResult("ok", segs, f"{len(segs)} segments, "
+                                      f"{sg.path_length_m(segs):.2f} m, kept {reach:.2f} m "
+                                      "off the C-space obstacles", goal, estimated_time_s(segs))
         else:
             free = w < np.inf
         end_cell = (int(result.waypoints[-1][0]), int(result.waypoints[-1][1]))
@@ -248,9 +254,9 @@ class GridPlanner:
             segs = _prefix_by_distance(segs, max(blocked - res, 0.0)) or (
                 sg.spin(*start, 0.0, self.limits),)
         near = math.hypot(points[-1][0] - goal.x, points[-1][1] - goal.y)
-        return PlanResult("partial", segs, "no path to the goal in the map; partial path to "
-                          f"{near:.2f} m from the goal then {len(walk) - 1} cells of "
-                          "boundary following", goal, estimated_time_s(segs))
+        return PlanResult("partial", segs, f"{why}; partial path to {near:.2f} m from the "
+                          f"goal then {len(walk) - 1} cells of boundary following", goal,
+                          estimated_time_s(segs))
 
     def margins(self, grid: CSpaceGrid) -> tuple[float, ...]:
         """Extra clearances (m) to search with when a path's footprint check fails: none,
@@ -437,13 +443,17 @@ class PathPlanner(Node):
             reason = "goal"
         elif map_changed:
             grid = self.fused_map()
-            if not self.path or self.state == "partial":
+            if not self.path:
                 reason = "map"  # retry: the new map may open a way
             else:
                 start = self._remaining_start()
                 rest = sg.remainder(self.path, *start) if start else self.path
                 if math.isfinite(self.core.first_blocked_m(grid, rest)):
                     reason = "blocked"
+                elif self.state == "partial":
+                    reason = "map"  # look for a full path; keep following meanwhile
+        elif self.state == "partial" and self._crawler_on_path() and self.crawler.done:
+            reason = "partial"  # the boundary walk is done: follow on from here
         if reason is None:
             return
         grid = grid if grid is not None else self.fused_map()
@@ -453,6 +463,11 @@ class PathPlanner(Node):
             return
         result = self.core.plan(grid, start, self.goal.alternatives, prefix)
         self.last_result = result
+        if reason == "map" and self.path and result.state == "partial":
+            return  # still no way through: the boundary following goes on undisturbed
+        if reason == "partial" and result.state == "partial" and \
+                sg.path_length_m(result.segments) < grid.resolution_m:
+            return  # nowhere further to follow: hold until the map changes
         self.plans[reason] += 1
         if result.has_path:
             self.path = result.segments

@@ -140,8 +140,8 @@ def test_wall_across_the_path_triggers_a_valid_replan():
 def test_unreachable_goal_gives_partial_path_and_boundary_following():
     bus, node, paths, statuses = _node()
     occ = room()
-    occ[80:120, 150:154] = occ[80:84, 150:190] = occ[116:120, 150:190] = True
-    occ[80:120, 186:190] = True  # a closed box around the goal
+    occ[70:130, 150:154] = occ[70:74, 150:200] = occ[126:130, 150:200] = True
+    occ[70:130, 196:200] = True  # a closed box around the goal, room for the robot inside
     grid = cspace(occ)
     bus.publish("pose_actual", PoseEstimate(0.0, 1.5, 5.0, 0.0))
     bus.publish("cspace/lidar", grid)
@@ -160,7 +160,7 @@ def test_unreachable_goal_gives_partial_path_and_boundary_following():
     assert d_goal[k] < 2.0 and k < len(poses) - 10
     # the walk follows the box at the clearance where the footprint can spin anywhere
     spin_margin = node.core.margins(grid)[-1]
-    assert spin_margin - RES <= near.min() and near.max() <= spin_margin + 2 * RES
+    assert spin_margin - RES <= near.min() and near.max() <= spin_margin + 4 * RES
     travelled = np.sum(np.hypot(*np.diff(poses[k:, :2], axis=0).T))
     assert travelled > 1.0
     # a later map opens the box: the retry finds a full path

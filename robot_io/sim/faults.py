@@ -165,10 +165,6 @@ class FaultInjector(Node):
         self.accel = 0.0  # true acceleration, from the last two steps
         self.clock = lambda: 0.0
 
-    @property
-    def enabled(self) -> tuple[str, ...]:
-        return tuple(self.windows)
-
     def count(self, kind: str) -> None:
         self.injected[kind] += 1
 
