@@ -163,7 +163,7 @@ def scenarios(seeds: int = 3) -> list[Scenario]:
 def run_one(s: Scenario, config: Config, seed: int) -> dict:
     summary = run_stack(config, s.world, list(s.goals), None,
                         StackOptions(seed=seed, duration_s=s.duration_s, progress=None))
-    partial = summary["planner_state"] == "partial" or summary.get("unreachable", False)
+    partial = summary["partial_reported"]
     return {"name": s.name, "reachable": s.reachable, "goals": summary["goals"],
             "reached": summary["reached"], "collisions": summary["collisions"],
             "partial": partial, "optimal_time_ratio": summary["optimal_time_ratio"],

@@ -405,6 +405,7 @@ def summarize(stack: Stack, config: Config, sim_time_s: float, wall_s: float) ->
         "optimal_time_ratio": None if ratio is None else round(ratio, 3),
         "fallbacks": monitor.fallbacks,
         "unreachable": monitor.unreachable(sim_time_s),
+        "partial_reported": monitor.planner_states.get("partial", 0) > 0,
         "planner_state": monitor.planner_state,
         "node_failures": dict(stack.executor.failures.counts),
         "outputs": list(stack.outputs),

@@ -54,8 +54,9 @@ def test_stops_margin_before_a_blocked_footprint_and_resumes_when_clear():
     front = max(x for x, _ in ROBOT.footprint)
     stop = crawler.core.lseg
     assert speeds[-1].speed == 0.0 and speeds[-1].stop_reason == "obstacle"
-    # the footprint's front (at the desired pose) stays the margin clear of the box
-    margin = SpeedProfilerParams().obstacle_margin_m
+    # the footprint's front (at the desired pose) stays the margin clear of the box, on top
+    # of the padding every footprint check keeps for pose-estimate error
+    margin = SpeedProfilerParams().obstacle_margin_m + ROBOT.footprint_padding_m
     assert 6.0 - (stop + front) == pytest.approx(margin, abs=0.06)
     assert status[-1].state == "blocked"
     bus.publish("cspace/lidar", grid_with_box(-100, -99))
