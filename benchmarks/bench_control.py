@@ -27,7 +27,7 @@ from optctl.params import Config, RobotProfile
 from optctl.profile import Limits, braking_distance, grid_time_s, plan
 from optctl.speed_profiler import SpeedProfiler
 from optctl.steering import Steering
-from perception.fusion import footprint_cost, footprint_samples
+from perception.fusion import footprint_samples
 from perception.inflation import CostModel, inflate
 from planning import segments as geometry
 
@@ -279,8 +279,11 @@ def obstacle_trial(seed: int, controller: str = "mpc", config: Config | None = N
     while loop.now < limit:
         loop.tick()
         s = loop.model.state
-        contact |= bool(footprint_cost(grid, np.array([[s.x, s.y, s.psi]]), samples,
-                                       outside=0)[0] >= 100)
+        # contact with the disc itself (the map the robot sees is inflated C-space)
+        c, sn = math.cos(s.psi), math.sin(s.psi)
+        px = s.x + c * samples[:, 0] - sn * samples[:, 1]
+        py = s.y + sn * samples[:, 0] + c * samples[:, 1]
+        contact |= bool(np.min(np.hypot(px - centre_x, py - centre_y)) <= radius)
         recent = (recent + [s.x])[-int(round(0.5 / DT)):]
         # at rest: the profile says 0 and the robot moved under 1 cm in 0.5 s (pose noise
         # keeps the wheels dithering by millimetres)
