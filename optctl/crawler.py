@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from optctl.errors import UserError
 from optctl.messages import CrawlerState, PathList, PathSegment, SegType, SpeedNominal
 from optctl.node import Node
 from optctl.params import CrawlerParams, RobotProfile
@@ -137,14 +136,9 @@ class PathCrawler(Node):
         return float(message.speed)
 
     def _new_path(self, message: PathList) -> None:
-        if not message.segments:
-            self.rejected["empty_path"] += 1
-            self.last_error = "empty path list: holding the current desired pose"
-            return
-        try:
-            segments = geometry.validate(message.segments)
-        except UserError as problem:
-            self.rejected["path"] += 1
-            self.last_error = str(problem)
+        segments, reason, why = geometry.accept(message)
+        if segments is None:
+            self.rejected[reason] += 1
+            self.last_error = why
             return
         self.core.set_path(segments, message.path_id)

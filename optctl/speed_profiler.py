@@ -35,7 +35,6 @@ from dataclasses import replace
 
 import numpy as np
 
-from optctl.errors import UserError
 from optctl.messages import (
     CrawlerState,
     CSpaceGrid,
@@ -326,15 +325,10 @@ class SpeedProfiler(Node):
         return hit - self.params.obstacle_margin_m
 
     def _new_path(self, message: PathList) -> None:
-        if not message.segments:
-            self.rejected["empty_path"] += 1
-            self.last_error = "empty path list ignored"
-            return
-        try:
-            segments = geometry.validate(message.segments)
-        except UserError as problem:
-            self.rejected["path"] += 1
-            self.last_error = str(problem)
+        segments, reason, why = geometry.accept(message)
+        if segments is None:
+            self.rejected[reason] += 1
+            self.last_error = why
             return
         self.follower.set_path(segments)
         self.path_id = message.path_id

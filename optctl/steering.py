@@ -27,7 +27,6 @@ from optctl.control_laws import (
     Reference,
     saturate,
 )
-from optctl.errors import UserError
 from optctl.messages import (
     CrawlerState,
     PathList,
@@ -204,13 +203,9 @@ class Steering(Node):
             self._publish_status(now)
 
     def _new_path(self, message: PathList) -> None:
-        if not message.segments:
-            self.rejected["empty_path"] += 1
-            return
-        try:
-            segments = geometry.validate(message.segments)
-        except UserError:
-            self.rejected["path"] += 1
+        segments, reason, _ = geometry.accept(message)
+        if segments is None:
+            self.rejected[reason] += 1
             return
         self.reference = PathReference(segments, self.preview_limits)
         self.path_id = message.path_id

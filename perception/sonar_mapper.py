@@ -5,7 +5,8 @@ width ``beam_width_rad`` says the cone is free out to ``r - range_uncertainty_m`
 something lies on the arc ``|d - r| <= range_uncertainty_m``, somewhere across the cone.
 Updates are weighted by ``1 - (bearing / half_width)^2``, so the cone's axis counts fully and
 its edges little; the arc's evidence is spread over it (one ``target_width_m`` target's
-worth), so a wide arc at long range cannot paint a wall where there is one small object. A reading at or beyond ``range_max`` (no echo) clears the cone only.
+worth), so a wide arc at long range cannot paint a wall where there is one small object.
+A reading at or beyond ``range_max`` (no echo) clears the cone only.
 Each sonar's mount comes from ``RobotProfile.sonar_mounts``, in the order of the ranges.
 Same grid, C-space and publication as the LIDAR mapper (:mod:`perception.mapper_base`).
 """

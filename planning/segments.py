@@ -264,6 +264,18 @@ def to_path_list(segments: Iterable[PathSegment], stamp: float, path_id: int,
     return PathList(float(stamp), int(path_id), validate(segments), int(goal_id))
 
 
+def accept(message: PathList) -> tuple[tuple[PathSegment, ...] | None, str, str]:
+    """What a follower (crawler, profiler, steering) makes of a new path list:
+    ``(segments, "", "")``, or ``(None, reason, explanation)`` with reason ``empty_path``
+    or ``path`` (discontinuous or invalid), so every node counts rejections alike."""
+    if not message.segments:
+        return None, "empty_path", "empty path list ignored: holding the current state"
+    try:
+        return validate(message.segments), "", ""
+    except UserError as problem:
+        return None, "path", str(problem)
+
+
 def from_path_list(message: PathList) -> tuple[PathSegment, ...]:
     return validate(message.segments)
 
