@@ -248,6 +248,8 @@ class RealTimeExecutor:
                     stop.wait(delay)
 
     def start(self) -> None:
+        if self._wall is time.monotonic:  # no shared epoch: the clock starts with the run
+            self._t0 = time.monotonic()
         for node in self.nodes:
             thread = threading.Thread(target=self._loop, args=(node,), name=node.name,
                                       daemon=True)
