@@ -26,7 +26,8 @@ from optctl.cli import main as cli
 from robot_io.bag_repair import repair_bag, scan_mcap
 from robot_io.recording import FLUSH_S, BagRecorder, bag_summary, read_bag
 
-RUN = [sys.executable, "-m", "optctl", "run", "--world", "corridor", "--quiet"]
+# the IGVC course takes ~70 simulated seconds: the run cannot finish before the signal
+RUN = [sys.executable, "-m", "optctl", "run", "--world", "igvc", "--quiet"]
 SIGNAL_AFTER_S = 1.5  # of recorded (simulated) time on disk
 
 
