@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import tty
 from pathlib import Path
 
 import pytest
@@ -34,3 +36,24 @@ def bus() -> Bus:
 @pytest.fixture(scope="session")
 def config() -> Config:
     return Config()
+
+
+class Pty:
+    """A pseudo-terminal standing in for a serial device: write to ``master``, open ``name``."""
+
+    def __init__(self):
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.master)
+        self.name = os.ttyname(self.slave)
+
+    def close(self):
+        for fd in (self.master, self.slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+@pytest.fixture
+def pty_port():
+    port = Pty()
+    yield port
+    port.close()

@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import contextlib
 import datetime as dt
 import errno
 import json
 import math
 import os
 import random
-import tty
 
 import pytest
 import serial
+from conftest import Pty
 
 from optctl.bus import Bus
 from optctl.errors import FormatError, UserError
@@ -115,25 +114,6 @@ def test_decoder_quality_fields(shared_data):
 # --------------------------------------------------------------------------- the pty
 
 
-class Pty:
-    """A pseudo-terminal standing in for the receiver: write to ``master``, open ``name``."""
-
-    def __init__(self):
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.master)
-        self.name = os.ttyname(self.slave)
-
-    def close(self):
-        for fd in (self.master, self.slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-
-
-@pytest.fixture
-def pty_port():
-    port = Pty()
-    yield port
-    port.close()
 
 
 def _driver(port_name: str, bus: Bus) -> tuple[GpsSerialDriver, list]:

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 import random
 import struct
-import tty
 
 import numpy as np
 import pytest
@@ -64,23 +62,6 @@ def test_crc_matches_lds2d():
     assert crc8_bitwise(data) == lds2d_crc8(data)
 
 
-class Pty:
-    def __init__(self):
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.master)
-        self.name = os.ttyname(self.slave)
-
-    def close(self):
-        for fd in (self.master, self.slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-
-
-@pytest.fixture
-def pty_port():
-    port = Pty()
-    yield port
-    port.close()
 
 
 def _run(driver: LidarSerialDriver, master: int, chunks: list[bytes]) -> list:
