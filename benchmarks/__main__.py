@@ -13,7 +13,7 @@ import pkgutil
 import sys
 from pathlib import Path
 
-from optctl.output import emit
+from optctl.core.output import emit
 
 
 def discover() -> list[str]:

@@ -19,14 +19,15 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from optctl.bus import Bus
-from optctl.crawler import PathCrawler
-from optctl.messages import CSpaceGrid, PathList, PoseEstimate, SegType
-from optctl.output import emit, table
-from optctl.params import Config, RobotProfile
-from optctl.profile import Limits, braking_distance, grid_time_s, plan
-from optctl.speed_profiler import SpeedProfiler
-from optctl.steering import Steering
+from optctl.app.registry import Config
+from optctl.control.crawler import PathCrawler
+from optctl.control.speed_plan import Limits, braking_distance, grid_time_s, plan
+from optctl.control.speed_profiler import SpeedProfiler
+from optctl.control.steering import Steering
+from optctl.core.bus import Bus
+from optctl.core.messages import CSpaceGrid, PathList, PoseEstimate, SegType
+from optctl.core.output import emit, table
+from optctl.core.robot import RobotProfile
 from perception.fusion import footprint_samples
 from perception.inflation import CostModel, inflate
 from planning import segments as geometry
@@ -385,7 +386,7 @@ def profile_figures(config: Config, lists: int = 50) -> dict:
 
 def ruckig_figure(config: Config) -> float:
     """Median µs of the profiler's ruckig step along a 50-segment path."""
-    from optctl.speed_profiler import SpeedFollower
+    from optctl.control.speed_profiler import SpeedFollower
 
     limits = Limits.from_robot(config.robot)
     path = random_path(np.random.default_rng(7), 50, spins=False)

@@ -42,7 +42,7 @@ import traceback
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
-from optctl.output import emit, table
+from optctl.core.output import emit, table
 
 #: fault type -> FaultParams fields (the node to raise cycles over NODES_TO_RAISE)
 FAULTS: dict[str, dict] = {
@@ -93,9 +93,10 @@ def one_run(task: tuple[int, str, str, str], duration_s: float,
               "collisions": 0, "reached": False, "injected": 0, "stopped": False,
               "unhandled": 0, "events": [], "error": ""}
     try:
-        from optctl.messages import Goal
-        from optctl.params import Config, FaultParams
-        from optctl.stack import StackOptions, build_stack
+        from optctl.app.faults import FaultParams
+        from optctl.app.registry import Config
+        from optctl.app.stack import StackOptions, build_stack
+        from optctl.core.messages import Goal
         from robot_io.sim.world import load_world
 
         world = load_world(world_name)
@@ -145,7 +146,7 @@ def one_run(task: tuple[int, str, str, str], duration_s: float,
 
 def popup_rows(results: list[dict], config) -> list[dict]:
     """Each pop-up: speed, gap, braking distance, the profiler's look-ahead, the stop."""
-    from optctl.profile import Limits, braking_distance
+    from optctl.control.speed_plan import Limits, braking_distance
 
     sp = config.speed_profiler
     limits = Limits.from_robot(config.robot).scaled(sp.authority_fraction)
@@ -203,7 +204,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--record", metavar="DIR",
                         help="write each run's bag to DIR/<seed>_<fault>_<world>")
     args = parser.parse_args(argv)
-    from optctl.params import Config
+    from optctl.app.registry import Config
 
     types = tuple(f for f in args.faults.split(",") if f)
     if set(types) - set(FAULTS) or not types:

@@ -17,12 +17,12 @@ import time
 
 import numpy as np
 
-from optctl.messages import LaserScan
-from optctl.output import emit
-from optctl.params import GridParams, LidarMapperParams, MountPose, RobotProfile
-from perception.grid import LogOddsGrid
+from optctl.core.messages import LaserScan
+from optctl.core.output import emit
+from optctl.core.robot import MountPose, RobotProfile
+from perception.grid import GridParams, LogOddsGrid
 from perception.inflation import inflate
-from perception.lidar_mapper import LidarMapper
+from perception.lidar_mapper import LidarMapper, LidarMapperParams
 from perception.raycast import bresenham_cells
 from robot_io.sim.scene import Box, Wall
 from robot_io.sim.world import World

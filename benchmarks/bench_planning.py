@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optctl.output import emit, table
+from optctl.core.output import emit, table
 
 DATA = Path(os.environ.get("OPTCTL_DATA", Path(__file__).resolve().parent.parent.parent
                           / "shared" / "data")) / "movingai"
@@ -77,7 +77,7 @@ def _movingai(per_map: int) -> dict:
 def _cspace(occupied: np.ndarray, resolution: float, inscribed: float):
     from scipy import ndimage
 
-    from optctl.messages import CSpaceGrid
+    from optctl.core.messages import CSpaceGrid
 
     d = ndimage.distance_transform_edt(~occupied) * resolution
     cost = np.where(d <= inscribed, 100, np.clip(99 * np.exp(-3 * (d - inscribed)), 0, 99))
@@ -85,10 +85,10 @@ def _cspace(occupied: np.ndarray, resolution: float, inscribed: float):
 
 
 def _replan(repeats: int) -> dict:
-    from optctl.bus import Bus
-    from optctl.messages import CrawlerState, Goal, PoseEstimate, PoseGoal
-    from optctl.params import PlannerParams, RobotProfile
-    from planning.planner import PathPlanner
+    from optctl.core.bus import Bus
+    from optctl.core.messages import CrawlerState, Goal, PoseEstimate, PoseGoal
+    from optctl.core.robot import RobotProfile
+    from planning.planner import PathPlanner, PlannerParams
 
     n, res = 1000, 0.05
     profile = RobotProfile()

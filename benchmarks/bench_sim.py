@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from optctl.bus import Bus
-from optctl.executors import SimExecutor
-from optctl.messages import VelocityCommand
-from optctl.output import emit
-from optctl.params import Config
+from optctl.app.registry import Config
+from optctl.core.bus import Bus
+from optctl.core.executors import SimExecutor
+from optctl.core.messages import VelocityCommand
+from optctl.core.output import emit
 from robot_io.sim import raycast as rc
 from robot_io.sim.simulation import build_simulation
 from robot_io.sim.world import World, load_world
@@ -48,7 +48,9 @@ def _roomiest_pose(world: World, resolution: float = 0.1) -> tuple[float, float,
 
 
 def sim_rtf(world: World, sim_seconds: float, kernel=None, start=None) -> float:
-    sim = build_simulation(world, Config(), seed=0, start=start, sensors=SENSORS)
+    config = Config()
+    sim = build_simulation(world, config.robot, config.sim, seed=0, start=start,
+                           sensors=SENSORS)
     if kernel is not None:
         world.raycast_kernel = kernel
     try:

@@ -22,10 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optctl.messages import Goal
-from optctl.output import emit, table
-from optctl.params import Config
-from optctl.stack import StackOptions, run_stack
+from optctl.app.registry import Config
+from optctl.app.stack import StackOptions, run_stack
+from optctl.core.messages import Goal
+from optctl.core.output import emit, table
 from robot_io.sim.scene import Box, Circle, MovingObstacle, Pose2D, Wall
 from robot_io.sim.world import World, load_world
 

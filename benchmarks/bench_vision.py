@@ -25,11 +25,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from optctl.messages import Image
-from optctl.output import emit, table
-from optctl.params import Config, MountPose, RobotProfile, VisionMapperParams
-from perception.vision.camera_model import Intrinsics, intrinsics_for
-from perception.vision.mapper import VisionMapper, _to_world
+from optctl.app.registry import Config
+from optctl.core.camera_model import Intrinsics, intrinsics_for
+from optctl.core.messages import Image
+from optctl.core.output import emit, table
+from optctl.core.robot import MountPose, RobotProfile
+from perception.vision.mapper import VisionMapper, VisionMapperParams, _to_world
 from robot_io.sim.camera import CameraRenderer
 from robot_io.sim.world import default_world
 

@@ -1,5 +1,5 @@
 import sys
 
-from optctl.cli import main
+from optctl.app.cli import main
 
 sys.exit(main())

@@ -14,7 +14,7 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 from numba import njit
 
-from optctl.messages import CSpaceGrid
+from optctl.core.messages import CSpaceGrid
 
 
 def fuse(grids: Iterable[CSpaceGrid | None], unknown_cost: int = -1) -> CSpaceGrid | None:

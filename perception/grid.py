@@ -15,7 +15,35 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from optctl.core.config import param
 from perception import raycast
+
+
+@dataclass(frozen=True)
+class GridParams:
+    """Shared by the mappers: the world-frame C-space grid."""
+
+    resolution_m: float = param(0.05, lo=0.005, hi=5.0)
+    initial_size_m: float = param(40.0, lo=1.0, hi=10000.0)
+    inflation_m: float = param(0.3, lo=0.0, hi=10.0, doc="cost fall-off beyond the "
+                                                            "inscribed radius")
+    full_map_rate_hz: float = param(2.0, lo=0.0, hi=100.0, open_lo=True)
+    updates_rate_hz: float = param(20.0, lo=0.0, hi=1000.0, open_lo=True,
+                                   doc="changed tiles published in between full maps")
+    cost_scaling_per_m: float = param(10.0, lo=0.0, hi=1000.0,
+                                      doc="exp fall-off of cost beyond the inscribed radius")
+    growth_margin_m: float = param(10.0, lo=0.0, hi=1000.0,
+                                   doc="extra room added when the grid grows")
+    occupied_above: float = param(0.5, lo=0.0, hi=50.0, doc="log-odds of an occupied cell")
+    free_below: float = param(-0.2, lo=-50.0, hi=0.0, doc="log-odds of a free cell")
+    decay_interval_s: float = param(0.25, lo=0.0, hi=100.0, open_lo=True,
+                                    doc="forgetting is applied in steps this long")
+    pose_max_age_s: float = param(0.1, lo=0.0, hi=10.0,
+                                  doc="a reading whose nearest pose is further off is "
+                                      "rejected")
+    pose_wait_s: float = param(0.05, lo=0.0, hi=10.0,
+                               doc="how long a reading waits for a pose after its stamp")
+
 
 TILE_SHIFT = 5
 TILE = 1 << TILE_SHIFT  # 32 cells: 1.6 m at 0.05 m

@@ -17,13 +17,32 @@ is rejected whole, so bad input never reaches the grid.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from optctl.messages import LaserScan
-from optctl.params import LidarMapperParams, RobotProfile
-from perception.grid import LogOddsModel
+from optctl.core.config import param
+from optctl.core.messages import LaserScan
+from optctl.core.robot import RobotProfile
+from perception.grid import GridParams, LogOddsModel
 from perception.mapper_base import GridMapperNode, build_grid, sensor_pose
+
+
+@dataclass(frozen=True)
+class LidarMapperParams:
+    grid: GridParams = param(default_factory=GridParams)
+    log_odds_hit: float = param(0.85, lo=0.0, hi=10.0)
+    log_odds_miss: float = param(-0.4, lo=-10.0, hi=0.0)
+    log_odds_min: float = param(-2.0, lo=-50.0, hi=0.0)
+    log_odds_max: float = param(3.5, lo=0.0, hi=50.0)
+    no_return_clear_m: float = param(8.0, lo=0.0, hi=1000.0)
+    decay_per_s: float = param(0.05, lo=0.0, hi=100.0, doc="forgetting toward unknown")
+    max_range_m: float = param(40.0, lo=0.1, hi=1000.0,
+                               doc="returns further away clear only, like no-return")
+    expected_beams: int = param(0, lo=0, hi=100000, doc="0: any beam count")
+    hit_margin_m: float = param(0.1, lo=0.0, hi=10.0,
+                                doc="a return's ray clears nothing this close to its end "
+                                    "(keeps walls seen at grazing angles)")
 
 
 def lidar_model(params: LidarMapperParams) -> LogOddsModel:

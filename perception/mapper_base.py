@@ -14,10 +14,10 @@ import bisect
 import math
 from collections import deque
 
-from optctl.messages import CSpaceGrid, CSpaceTile, PoseEstimate
-from optctl.node import Node
-from optctl.params import GridParams, RobotProfile
-from perception.grid import TILE, LogOddsGrid, LogOddsModel, tile_runs
+from optctl.core.messages import CSpaceGrid, CSpaceTile, PoseEstimate
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
+from perception.grid import TILE, GridParams, LogOddsGrid, LogOddsModel, tile_runs
 from perception.inflation import CostModel, IncrementalCSpace
 
 POSE_HISTORY_S = 5.0

@@ -22,13 +22,61 @@ as it should.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from optctl.messages import FixStatus, GpsFix, PoseEstimate, RawOdometry
-from optctl.node import Node
-from optctl.params import PoseEstimatorParams, RobotProfile
-from robot_io.geodesy import geodetic_to_enu
+from optctl.core.config import param
+from optctl.core.geodesy import geodetic_to_enu
+from optctl.core.messages import FixStatus, GpsFix, PoseEstimate, RawOdometry
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
+
+
+@dataclass(frozen=True)
+class PoseEstimatorParams:
+    rate_hz: float = param(50.0, lo=0.0, hi=1000.0, open_lo=True)
+    gps_gate_chi2: float = param(13.8, lo=0.0, hi=1e6, open_lo=True,
+                                 doc="Mahalanobis gate on 2 dof (13.8 = 99.9 %)")
+    wheel_speed_sigma_mps: float = param(0.02, lo=0.0, hi=10.0, open_lo=True)
+    gyro_sigma_radps: float = param(0.01, lo=0.0, hi=10.0, open_lo=True)
+    gyro_bias_walk_radps: float = param(1e-4, lo=0.0, hi=1.0)
+    gps_sigma_m: float = param(1.0, lo=0.0, hi=1000.0, open_lo=True,
+                               doc="a fix's own noise (its jitter), 1 sigma per axis")
+    gps_bias_sigma_m: float = param(0.5, lo=0.0, hi=1000.0,
+                                    doc="the receiver's slowly varying error, 1 sigma per "
+                                        "axis: estimated as a state, so a biased receiver "
+                                        "does not drag the pose (0: not modelled)")
+    gps_bias_time_constant_s: float = param(300.0, lo=0.0, hi=1e7, open_lo=True,
+                                            doc="how slowly that error changes")
+    wheel_spin_sigma_radps: float = param(0.05, lo=0.0, hi=10.0, open_lo=True,
+                                          doc="yaw rate from the wheels (slip, scrub)")
+    wheel_spin_slip_fraction: float = param(0.3, lo=0.0, hi=10.0,
+                                            doc="... plus this share of it, 1 sigma (wheels "
+                                                "slipping on a turn; the gyro bias is then "
+                                                "learned where the wheels are sure: at rest)")
+    accel_sigma_mps2: float = param(1.0, lo=0.0, hi=100.0, open_lo=True,
+                                    doc="process noise of speed (constant-velocity model)")
+    spin_accel_sigma_radps3: float = param(2.0, lo=0.0, hi=100.0, open_lo=True,
+                                           doc="process noise of spin, rad/s per sqrt(s)")
+    initial_x_m: float = param(0.0, lo=-1e7, hi=1e7)
+    initial_y_m: float = param(0.0, lo=-1e7, hi=1e7)
+    initial_psi_rad: float = param(0.0, lo=-2 * math.pi, hi=2 * math.pi)
+    initial_position_sigma_m: float = param(0.1, lo=0.0, hi=1e4, open_lo=True)
+    initial_psi_sigma_rad: float = param(0.05, lo=0.0, hi=10.0, open_lo=True)
+    datum_latitude_deg: float | None = param(None, lo=-90.0, hi=90.0,
+                                             doc="local ENU origin; None: the first fix")
+    datum_longitude_deg: float | None = param(None, lo=-180.0, hi=180.0)
+    gate_reset_count: int = param(10, lo=1, hi=100000,
+                                  doc="after this many gated fixes in a row, accept the "
+                                      "next one (GPS was right, dead reckoning drifted)")
+    max_odom_gap_s: float = param(5.0, lo=0.0, hi=100.0, open_lo=True,
+                                  doc="a gap in odometry up to this long is crossed by the "
+                                      "wheels' travel over it (longer: constant velocity)")
+    odom_timeout_s: float = param(0.1, lo=0.0, hi=100.0, open_lo=True,
+                                  doc="watchdog: no odometry for this long: publish no "
+                                      "pose (a dead-reckoned guess must not look fresh)")
+
 
 X, Y, PSI, V, W, B, GX, GY = range(8)
 N = 8

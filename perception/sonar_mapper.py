@@ -14,14 +14,31 @@ Same grid, C-space and publication as the LIDAR mapper (:mod:`perception.mapper_
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from optctl.messages import SonarPings
-from optctl.params import RobotProfile, SonarMapperParams
-from perception.grid import LogOddsModel
+from optctl.core.config import param
+from optctl.core.messages import SonarPings
+from optctl.core.robot import RobotProfile
+from perception.grid import GridParams, LogOddsModel
 from perception.mapper_base import GridMapperNode, build_grid, sensor_pose
+
+
+@dataclass(frozen=True)
+class SonarMapperParams:
+    grid: GridParams = param(default_factory=GridParams)
+    beam_width_rad: float = param(0.4, lo=0.0, hi=math.pi, open_lo=True)
+    range_uncertainty_m: float = param(0.05, lo=0.0, hi=5.0)
+    target_width_m: float = param(0.3, lo=0.01, hi=10.0,
+                                  doc="width of what one echo is taken to come from")
+    log_odds_hit: float = param(0.3, lo=0.0, hi=10.0,
+                                doc="on the cone's axis; less toward its edges")
+    log_odds_miss: float = param(-0.3, lo=-10.0, hi=0.0)
+    log_odds_min: float = param(-2.0, lo=-50.0, hi=0.0)
+    log_odds_max: float = param(3.5, lo=0.0, hi=50.0)
+    decay_per_s: float = param(0.05, lo=0.0, hi=100.0, doc="forgetting toward unknown")
 
 
 def sonar_model(params: SonarMapperParams) -> LogOddsModel:

@@ -15,7 +15,7 @@ from collections.abc import Callable
 import numba as nb
 import numpy as np
 
-from optctl.messages import PathSegment
+from optctl.core.messages import PathSegment
 from planning import segments as sg
 
 #: turns sharper than this are always spins (the arc would be almost a U-turn on the spot)

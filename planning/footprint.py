@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from optctl.messages import CSpaceGrid, PathSegment, SegType
+from optctl.core.messages import CSpaceGrid, PathSegment, SegType
 from perception.fusion import footprint_samples
 from planning import segments as sg
 from planning.grid_search import disk_offsets, footprint_hits

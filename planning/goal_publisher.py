@@ -23,10 +23,25 @@ from pathlib import Path
 
 import yaml
 
-from optctl.errors import FormatError, UserError
-from optctl.messages import Goal, GpsFix, PoseEstimate, PoseGoal, Status
-from optctl.node import Node
-from optctl.params import GoalPublisherParams
+from optctl.core.config import param
+from optctl.core.errors import FormatError, UserError
+from optctl.core.geodesy import geodetic_to_enu
+from optctl.core.messages import Goal, GpsFix, PoseEstimate, PoseGoal, Status
+from optctl.core.node import Node
+
+
+@dataclass(frozen=True)
+class GoalPublisherParams:
+    rate_hz: float = param(5.0, lo=0.0, hi=100.0, open_lo=True)
+    tolerance_m: float = param(0.3, lo=0.0, hi=100.0, open_lo=True)
+    heading_tolerance_rad: float = param(0.1, lo=0.0, hi=math.pi, open_lo=True)
+    goals: str = param("", doc="'x,y[,psi]' goals, '|' alternatives, ';' sub-goals, "
+                               "'gps:lat,lon[,psi]' GPS goals")
+    goals_file: str = param("", doc="YAML file of goals (planning.goal_publisher)")
+    datum_latitude_deg: float | None = param(None, lo=-90.0, hi=90.0,
+                                             doc="map-frame datum for GPS goals; None: "
+                                                 "the first fix (as the pose estimator)")
+    datum_longitude_deg: float | None = param(None, lo=-180.0, hi=180.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,7 +188,6 @@ class GoalPublisher(Node):
         tol = spec.tolerance_m if spec.tolerance_m is not None else self.params.tolerance_m
         if not spec.geodetic:
             return Goal(spec.a, spec.b, spec.psi, tol)
-        from robot_io.geodesy import geodetic_to_enu
 
         east, north, _ = geodetic_to_enu(spec.a, spec.b, *self.datum)
         return Goal(float(east), float(north), spec.psi, tol)

@@ -28,7 +28,7 @@ import cv2
 import numba as nb
 import numpy as np
 
-from optctl.messages import CSpaceGrid
+from optctl.core.messages import CSpaceGrid
 from planning.footprint import padded
 from planning.grid_search import _grow, _pop, _push, disk_offsets
 

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from optctl.messages import (
+from optctl.core.config import param
+from optctl.core.messages import (
     CrawlerState,
     CSpaceGrid,
     Goal,
@@ -25,8 +26,8 @@ from optctl.messages import (
     SegType,
     Status,
 )
-from optctl.node import Node
-from optctl.params import PlannerParams, RobotProfile
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
 from perception.fusion import fuse
 from planning import segments as sg
 from planning.bug import follow_boundary
@@ -34,6 +35,38 @@ from planning.fitting import arc_limits, fit_segments
 from planning.footprint import FootprintChecker
 from planning.grid_search import GridSearch, line_cost
 from planning.lattice import LatticeSearch, corners, shortcut
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    rate_hz: float = param(10.0, lo=0.0, hi=1000.0, open_lo=True)
+    unknown_is_free: bool = param(True)
+    goal_tolerance_m: float = param(0.0, lo=0.0, hi=100.0,
+                                    doc="move a blocked goal to the nearest free pose "
+                                        "within this distance (0: report it instead)")
+    min_turn_radius_m: float = param(0.5, lo=0.0, hi=100.0)
+    lethal_cost: int = param(100, lo=1, hi=100, doc="C-space cost the robot's centre "
+                                                    "may not enter")
+    cost_weight: float = param(1.0, lo=0.0, hi=100.0,
+                               doc="step cost = length * (1 + cost_weight * cost / 100)")
+    heuristic_weight: float = param(2.0, lo=1.0, hi=10.0,
+                                    doc="weighted A* (path at most this factor longer "
+                                        "than the cost-optimal one)")
+    slow_cost: int = param(50, lo=0, hi=100, doc="segments touching this cost get "
+                                                 "slow_speed_factor")
+    slow_speed_factor: float = param(0.5, lo=0.05, hi=1.0)
+    bug_follow_m: float = param(5.0, lo=0.0, hi=1000.0,
+                                doc="boundary following appended to a partial path")
+    coarse_above_cells: int = param(250_000, lo=0, hi=10**9,
+                                    doc="maps with more cells are searched at half "
+                                        "resolution first (string pulled at full)")
+    behind_replan_m: float = param(1.0, lo=0.01, hi=100.0,
+                                   doc="the robot this far from the desired pose ...")
+    behind_replan_s: float = param(2.0, lo=0.0, hi=1000.0,
+                                   doc="... this long: plan again from where it is")
+    lattice_resolution_m: float = param(0.1, lo=0.005, hi=1.0,
+                                        doc="cell of the heading lattice searched where "
+                                            "the footprint must turn in a tight place")
 
 
 @dataclass(frozen=True)

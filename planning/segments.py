@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optctl.errors import UserError
-from optctl.messages import PathList, PathSegment, SegType
+from optctl.core.errors import UserError
+from optctl.core.messages import PathList, PathSegment, SegType
 
 #: continuity tolerances between consecutive segments (DESIGN.md §4, issue 4)
 GAP_TOLERANCE_M = 1e-3

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from optctl.node import Node
+from optctl.core.node import Node
 from robot_io.recording import read_bag
 
 

@@ -19,7 +19,14 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from optctl.errors import FormatError, UserError
+from mcap.records import Channel, Chunk, Footer, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.errors import ReaderError
+from rosbags.rosbag2.metadata import parse_qos
+
+from optctl.core.errors import FormatError, UserError
+from robot_io import ros
 
 #: the type hash rosbag2 wants for a type our typestore does not know (none of ours)
 UNKNOWN_HASH = "RIHS01_" + "0" * 64
@@ -80,9 +87,6 @@ class _Counting:
 
 def scan_mcap(path: str | Path) -> Recovered:
     """Every schema, channel and message up to the first incomplete or corrupt record."""
-    from mcap.records import Channel, Chunk, Footer, Message, Schema
-    from mcap.stream_reader import StreamReader, breakup_chunk
-
     file = mcap_file(path)
     result = Recovered(file, file.stat().st_size, {}, {})
     with file.open("rb") as raw:
@@ -117,9 +121,6 @@ def scan_mcap(path: str | Path) -> Recovered:
 
 def _qos(channel) -> list:
     """The offered QoS profiles a rosbag2 channel's metadata records ([] if none or bad)."""
-    from rosbags.rosbag2.errors import ReaderError
-    from rosbags.rosbag2.metadata import parse_qos
-
     try:
         return parse_qos(channel.metadata.get("offered_qos_profiles", ""))
     except (ReaderError, KeyError, TypeError, ValueError):
@@ -131,10 +132,6 @@ def repair_bag(path: str | Path, out: str | Path | None = None) -> dict:
 
     Default ``out``: ``<bag>-repaired`` beside the bag. Returns what was recovered.
     """
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
-    from robot_io import ros
-
     source = Path(path)
     recovered = scan_mcap(source)
     folder = source if source.is_dir() else source.parent

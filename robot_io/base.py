@@ -16,11 +16,14 @@ import math
 import os
 from typing import Protocol
 
-from optctl.errors import UserError
-from optctl.messages import RawOdometry, VelocityCommand
-from optctl.node import Node
-from optctl.params import DriversParams, RobotProfile
+from basicmicro import Basicmicro
+
+from optctl.core.errors import UserError
+from optctl.core.messages import RawOdometry, VelocityCommand
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
 from robot_io.diff_drive import wheel_split
+from robot_io.driver_params import DriversParams
 
 
 def wheel_speeds(speed: float, spin: float, profile: RobotProfile) -> tuple[float, float]:
@@ -85,8 +88,6 @@ class RoboclawMotors:
 
     @staticmethod
     def _connect(params: DriversParams):
-        from basicmicro import Basicmicro
-
         port = params.base_port
         if not os.path.exists(port):
             raise UserError(f"motor controller port {port} does not exist (is the RoboClaw "

@@ -19,11 +19,13 @@ import logging
 from collections.abc import Callable
 from pathlib import Path
 
+import cv2
 import numpy as np
 
-from optctl.messages import Image, Status
-from optctl.node import Node
-from optctl.params import CameraParams, RobotProfile
+from optctl.core.camera_model import CameraParams
+from optctl.core.messages import Image, Status
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
 
 log = logging.getLogger("optctl.camera")
 
@@ -31,8 +33,6 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".pp
 
 
 def _open_capture(source):
-    import cv2
-
     return cv2.VideoCapture(source)
 
 
@@ -81,8 +81,6 @@ class CameraDriver(Node):
 
     # -- frames ---------------------------------------------------------------------------
     def _shape(self, frame: np.ndarray) -> np.ndarray:
-        import cv2
-
         if frame.ndim == 2:
             frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
         elif frame.shape[2] == 4:
@@ -98,8 +96,6 @@ class CameraDriver(Node):
         self._report(now, "streaming")
 
     def _from_folder(self, now: float) -> None:
-        import cv2
-
         for _ in range(len(self.files)):
             if self.next_file >= len(self.files):
                 if not self.params.loop:

@@ -1,7 +1,8 @@
 """Choose each sensor's driver from the config: simulator, log replay or hardware.
 
-``build_drivers(config, world, seed)`` returns the driver nodes for an executor, in a fixed
-order. ``config.drivers`` names a backend per topic (``scan``, ``odom_raw``, ``gps/fix``,
+``build_drivers(drivers, profile, sim, world, seed)`` returns the driver nodes for an
+executor, in a fixed order; ``simulate`` is the one place the simulator is wired. The
+``drivers`` section names a backend per topic (``scan``, ``odom_raw``, ``gps/fix``,
 ``sonar_pings``, ``camera/image``); ``none`` leaves a topic to someone else. Backends of
 different kinds are not mixed (a simulated LIDAR beside a real base would map a world the
 robot is not in); ``camera`` replay goes with any kind, as the vision mapper needs frames.
@@ -18,9 +19,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from optctl.errors import UserError
-from optctl.node import Node
-from optctl.params import Config
+from optctl.core.errors import UserError
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
+from robot_io import replay
+from robot_io.base import DiffDriveBase, RoboclawMotors
+from robot_io.driver_params import DriversParams
+from robot_io.gps import GpsSerialDriver
+from robot_io.lidar_serial import LidarSerialDriver
+from robot_io.sim.params import SimParams
+from robot_io.sim.simulation import SENSORS, Simulation, build_simulation
 
 CARMEN_SUFFIXES = (".log", ".gz", ".gfs", ".clf", ".carmen")
 URG_SUFFIXES = (".dat",)
@@ -39,10 +47,9 @@ def laser_log_format(path: str | Path, declared: str = "auto") -> str:
                     "drivers.replay_format (urg04lx or carmen)")
 
 
-def backend_kind(config: Config) -> str:
+def backend_kind(drivers: DriversParams) -> str:
     """``sim``, ``replay``, ``hardware`` or ``none``: the one kind the sensors use."""
-    d = config.drivers
-    backends = {"lidar": d.lidar, "odometry": d.odometry, "gps": d.gps, "sonar": d.sonar}
+    backends = _sensor_backends(drivers)
     kinds = {kind for kind in backends.values() if kind != "none"}
     if len(kinds) > 1:
         chosen = ", ".join(f"{name}={kind}" for name, kind in backends.items())
@@ -51,12 +58,28 @@ def backend_kind(config: Config) -> str:
     return kinds.pop() if kinds else "none"
 
 
-def build_drivers(config: Config, world=None, seed: int = 0) -> list[Node]:
-    """The driver nodes ``config.drivers`` asks for; ``world`` is needed by ``sim`` only."""
-    kind = backend_kind(config)
+def _sensor_backends(drivers: DriversParams) -> dict[str, str]:
+    return {"lidar": drivers.lidar, "odometry": drivers.odometry, "gps": drivers.gps,
+            "sonar": drivers.sonar}
+
+
+def simulate(drivers: DriversParams, profile: RobotProfile, sim: SimParams, world,
+             seed: int = 0, start=None) -> Simulation:
+    """The simulator with the sensors ``drivers`` sets to ``sim``: the one place it is wired."""
+    if world is None:
+        raise UserError("the sim backends need a world (give --world)")
+    backends = _sensor_backends(drivers)
+    sensors = tuple(name for name in SENSORS if backends[name] == "sim")
+    return build_simulation(world, profile, sim, seed, start, sensors=sensors)
+
+
+def build_drivers(drivers: DriversParams, profile: RobotProfile, sim: SimParams | None = None,
+                  world=None, seed: int = 0) -> list[Node]:
+    """The driver nodes ``drivers`` asks for; ``world`` and ``sim`` are needed by ``sim`` only."""
+    kind = backend_kind(drivers)
     nodes: list[Node] = []
     try:
-        _build(config, kind, world, seed, nodes)
+        _build(drivers, profile, sim, kind, world, seed, nodes)
     except UserError:
         for node in nodes:  # release the ports already opened before the one that failed
             node.close()
@@ -64,21 +87,11 @@ def build_drivers(config: Config, world=None, seed: int = 0) -> list[Node]:
     return nodes
 
 
-def _build(config: Config, kind: str, world, seed: int, nodes: list[Node]) -> None:
-    d = config.drivers
-    profile = config.robot
-    backends = {"lidar": d.lidar, "odometry": d.odometry, "gps": d.gps, "sonar": d.sonar}
+def _build(d: DriversParams, profile: RobotProfile, sim: SimParams | None, kind: str, world,
+           seed: int, nodes: list[Node]) -> None:
     if kind == "sim":
-        from robot_io.sim.simulation import build_simulation
-
-        if world is None:
-            raise UserError("the sim backends need a world (give --world)")
-        sensors = tuple(name for name in ("odometry", "lidar", "sonar", "gps")
-                        if backends[name] == "sim")
-        nodes += build_simulation(world, config, seed, sensors=sensors).nodes
+        nodes += simulate(d, profile, sim or SimParams(), world, seed).nodes
     elif kind == "replay":
-        from robot_io import replay
-
         if "replay" in (d.lidar, d.odometry):
             scan_topic = "scan" if d.lidar == "replay" else None
             odom_topic = "odom_raw" if d.odometry == "replay" else None
@@ -90,18 +103,10 @@ def _build(config: Config, kind: str, world, seed: int, nodes: list[Node]) -> No
             nodes.append(replay.NmeaReplay(d, profile))
     elif kind == "hardware":
         if d.odometry == "hardware":
-            from robot_io.base import DiffDriveBase, RoboclawMotors
-
             nodes.append(DiffDriveBase(d, profile, RoboclawMotors(d)))
         if d.lidar == "hardware":
-            from robot_io.lidar_serial import LidarSerialDriver
-
             nodes.append(LidarSerialDriver(d, profile))
         if d.gps == "hardware":
-            from robot_io.gps import GpsSerialDriver
-
             nodes.append(GpsSerialDriver(d, profile))
     if d.camera == "replay":
-        from robot_io.replay import ImageReplay
-
-        nodes.append(ImageReplay(d, profile))
+        nodes.append(replay.ImageReplay(d, profile))

@@ -10,8 +10,9 @@ per receiver epoch (GGA and RMC of one second are one measurement).
 
 from __future__ import annotations
 
-from optctl.node import Node
-from optctl.params import DriversParams, RobotProfile
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
+from robot_io.driver_params import DriversParams
 from robot_io.formats.nmea import EpochFilter, NmeaDecoder
 from robot_io.serial_port import ReconnectingPort, open_serial
 

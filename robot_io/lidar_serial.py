@@ -32,9 +32,10 @@ from lds2d.crc import crc8
 from lds2d.drivers import rplidar
 from lds2d.drivers.ldrobot_ld14p import parse_packet
 
-from optctl.messages import LaserScan
-from optctl.node import Node
-from optctl.params import DriversParams, RobotProfile
+from optctl.core.messages import LaserScan
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
+from robot_io.driver_params import DriversParams
 from robot_io.serial_port import ReconnectingPort, open_serial
 
 HEADER = b"\x54\x2c"

@@ -22,9 +22,11 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from optctl.bus import Bus
-from optctl.errors import FormatError, UserError
-from optctl.messages import Image
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
+from optctl.core.bus import Bus
+from optctl.core.errors import FormatError, UserError
+from optctl.core.messages import Image
 from robot_io import ros
 
 #: a chunk is closed and flushed to disk at least this often (message stamps or wall clock)
@@ -75,8 +77,6 @@ class BagRecorder:
                  overwrite: bool = False, compress_images: bool = True):
         """Images go to ``<topic>/compressed`` as sensor_msgs/CompressedImage unless
         ``compress_images`` is False (raw frames are ~1 MB each: most of a bag)."""
-        from rosbags.rosbag2 import StoragePlugin, Writer
-
         self.path = Path(path)
         if self.path.exists():
             if not overwrite:
@@ -161,8 +161,6 @@ def local_topic(topic: str, msgtype: str) -> str:
 def read_bag(path: str | Path, topics: Iterable[str] | None = None
              ) -> Iterator[tuple[str, float, Any]]:
     """(topic without slash, stamp in s, optctl message) in time order."""
-    from rosbags.rosbag2 import Reader
-
     path = Path(path)
     if not path.exists():
         raise UserError(f"bag {path} does not exist")
@@ -192,8 +190,6 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None
 
 def bag_summary(path: str | Path) -> dict:
     """Message counts per topic and the time span, from the bag's index (nothing decoded)."""
-    from rosbags.rosbag2 import Reader
-
     path = Path(path)
     if not path.exists():
         raise UserError(f"bag {path} does not exist")

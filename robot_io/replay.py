@@ -21,11 +21,15 @@ import math
 from pathlib import Path
 from typing import Any
 
-from optctl.errors import UserError
-from optctl.messages import Image, RawOdometry
-from optctl.node import Node
-from optctl.params import DriversParams, RobotProfile
+import cv2
+
+from optctl.core.errors import UserError
+from optctl.core.messages import Image, RawOdometry
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
+from robot_io.driver_params import DriversParams
 from robot_io.formats import nmea, urg
+from robot_io.formats.carmen import CarmenLog, CarmenOdom
 
 
 class LogReplay(Node):
@@ -112,8 +116,6 @@ def _pose_odometry(poses: list[tuple[float, float, float, float]], track_m: floa
 def carmen_records(path: str | Path, track_m: float, scan_topic: str | None = "scan",
                    odom_topic: str | None = "odom_raw") -> tuple[list, int]:
     """Records of a CARMEN log; a topic given as None is left out."""
-    from robot_io.formats.carmen import CarmenLog, CarmenOdom
-
     log = CarmenLog(path)
     scans, odom, scan_poses = [], [], []
     backwards = 0  # e.g. GMapping's corrected-pose ODOM echoes, stamped 0, after each scan
@@ -211,7 +213,6 @@ class ImageReplay(Node):
     def __init__(self, params: DriversParams, profile: RobotProfile, *, path=None,
                  image_topic: str = "camera/image"):
         super().__init__("camera_replay", params.replay_rate_hz)
-        import cv2
 
         self._cv2 = cv2
         source = _log_path(path, params.camera_log, "camera")

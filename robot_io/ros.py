@@ -15,11 +15,12 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from optctl import messages as m
-from optctl.errors import FormatError
+from optctl.core import messages as m
+from optctl.core.errors import FormatError
 
 MSG_DIR = Path(__file__).with_name("msg")
 PACKAGE = "optctl_msgs"
@@ -225,8 +226,6 @@ def _image_from(msg) -> m.Image:
 def _compressed_to(msg: m.Image, quality: int = 90):
     """sensor_msgs/CompressedImage (image_transport's ``compressed``): JPEG for colour,
     PNG (lossless) for anything else."""
-    import cv2
-
     data = np.asarray(msg.data, np.uint8)
     jpeg = msg.encoding == "bgr8" and data.ndim == 3
     ok, encoded = cv2.imencode(".jpg" if jpeg else ".png", data,
@@ -240,8 +239,6 @@ def _compressed_to(msg: m.Image, quality: int = 90):
 
 
 def _compressed_from(msg) -> m.Image:
-    import cv2
-
     image = cv2.imdecode(np.asarray(msg.data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise FormatError("compressed image data that OpenCV cannot decode")

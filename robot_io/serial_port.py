@@ -16,11 +16,11 @@ from collections.abc import Callable
 
 import serial
 
+from optctl.core.errors import UserError
+
 
 def open_serial(port: str, baud: int, timeout_s: float, what: str) -> serial.Serial:
     """Open ``port`` or raise a UserError that says what to do about it."""
-    from optctl.errors import UserError
-
     try:
         return serial.Serial(port=port, baudrate=baud, timeout=timeout_s)
     except (serial.SerialException, OSError) as problem:
@@ -56,8 +56,6 @@ class ReconnectingPort:
 
     def _open(self) -> serial.Serial:
         """Open, then let the driver start the device (``on_open``: send a start command)."""
-        from optctl.errors import UserError
-
         port = self._opener(self.name, self.baud, self.timeout_s, self.what)
         if self._on_open is not None:
             try:
@@ -74,8 +72,6 @@ class ReconnectingPort:
         return self._port is not None
 
     def read(self, now: float) -> bytes:
-        from optctl.errors import UserError
-
         if self._port is None:
             if now < self._next_retry_s:
                 time.sleep(self.timeout_s)  # as a read would: a driver thread must not spin

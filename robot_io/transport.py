@@ -15,15 +15,38 @@ import json
 import math
 import zlib
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import zenoh
+import zenoh.ext
 
-from optctl.errors import FormatError, UserError
-from optctl.messages import CSpaceGrid
-from optctl.node import Node
-from optctl.params import TransportParams
+from optctl.core.config import param
+from optctl.core.errors import FormatError, UserError
+from optctl.core.messages import CSpaceGrid
+from optctl.core.node import Node
 from robot_io import ros
+
+
+@dataclass(frozen=True)
+class TransportParams:
+    """Zenoh between processes and machines; safe defaults: loopback only, no scouting."""
+
+    mode: str = param("peer", choices=("peer", "client"))
+    listen: tuple[str, ...] = param(("tcp/127.0.0.1:7447",),
+                                    doc="Zenoh endpoints this process listens on")
+    connect: tuple[str, ...] = param((), doc="Zenoh endpoints to connect to")
+    multicast_scouting: bool = param(False, doc="off: peers are found only via endpoints")
+    key_prefix: str = param("optctl")
+    tile_size: int = param(64, lo=8, hi=4096, doc="C-space maps travel as changed tiles")
+    compression_level: int = param(6, lo=0, hi=9)
+    tls_root_ca: str = param("", doc="PEM file; with the two below enables tls/ endpoints")
+    tls_certificate: str = param("")
+    tls_private_key: str = param("")
+    access_control: str = param("", doc="JSON5 file: Zenoh's access_control section "
+                                "(rules, subjects, policies); empty: none")
+
 
 GRID_TILES = f"{ros.PACKAGE}/msg/GridTiles"
 GRID_ENCODING = GRID_TILES + "+zlib"
@@ -33,8 +56,6 @@ MAX_GRID_BYTES = 1 << 28  # 256 MiB: a 16384 x 16384 grid; more is a corrupt mes
 
 def zenoh_config(params: TransportParams, listen: tuple[str, ...] | None = None,
                  connect: tuple[str, ...] | None = None):
-    import zenoh
-
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(params.mode))
     config.insert_json5("scouting/multicast/enabled", json.dumps(params.multicast_scouting))
@@ -59,8 +80,6 @@ def zenoh_config(params: TransportParams, listen: tuple[str, ...] | None = None,
 
 def _insert_file(config, key: str, path: str) -> None:
     """A JSON5 file as one section of the Zenoh config; a bad file is the user's to fix."""
-    import zenoh
-
     try:
         with open(path, encoding="utf-8") as stream:
             text = stream.read()
@@ -75,8 +94,6 @@ def _insert_file(config, key: str, path: str) -> None:
 
 
 def open_session(params: TransportParams, **endpoints):
-    import zenoh
-
     try:
         return zenoh.open(zenoh_config(params, **endpoints))
     except zenoh.ZError as problem:
@@ -212,8 +229,6 @@ class ZenohBridge(Node):
         """Latched topics keep their last sample for late joiners (Zenoh's advanced
         publisher cache); a grid's encoder starts over whenever a subscriber appears, so a
         newcomer gets every tile, not just the next change."""
-        import zenoh.ext
-
         key = f"{self.prefix}/{topic}"
         if topic in self.latched and not topic.startswith("cspace/"):
             return zenoh.ext.declare_advanced_publisher(
@@ -224,8 +239,6 @@ class ZenohBridge(Node):
         return publisher
 
     def _declare_subscriber(self, topic: str):
-        import zenoh.ext
-
         key = f"{self.prefix}/{topic}"
 
         def deliver(sample, topic=topic):

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from optctl.bus import Bus
-from optctl.params import Config
+from optctl.app.registry import Config
+from optctl.core.bus import Bus
 
 REPO = Path(__file__).resolve().parent.parent
 

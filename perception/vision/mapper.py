@@ -28,17 +28,49 @@ A 640x480 frame costs a few milliseconds of CPU, most of it in the detectors (se
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from optctl.messages import Image
-from optctl.params import CameraParams, RobotProfile, VisionMapperParams
-from perception.grid import LogOddsModel
+from optctl.core.camera_model import CameraModel, CameraParams, Intrinsics, intrinsics_for
+from optctl.core.config import param
+from optctl.core.messages import Image
+from optctl.core.robot import RobotProfile
+from perception.grid import GridParams, LogOddsModel
 from perception.mapper_base import GridMapperNode, build_grid
-from perception.vision.camera_model import CameraModel, Intrinsics, intrinsics_for
 from perception.vision.detectors import Detections, DetectorSettings, detect_all, line_pixels
 from perception.vision.kernels import seen_cells, window_updates
+
+
+@dataclass(frozen=True)
+class VisionMapperParams:
+    """Orange objects and white lines from ``camera/image`` into ``cspace/vision``."""
+
+    grid: GridParams = param(default_factory=GridParams)
+    detect_orange: bool = param(True)
+    detect_lines: bool = param(True)
+    detect_color: bool = param(False, doc="also map the HSV range below")
+    color_hsv_lo: tuple[int, int, int] = param((100, 120, 80), lo=0, hi=255,
+                                               doc="OpenCV HSV, hue 0..179")
+    color_hsv_hi: tuple[int, int, int] = param((130, 255, 255), lo=0, hi=255)
+    orange_hue_max: int = param(22, lo=0, hi=179)
+    orange_hue_wrap_min: int = param(165, lo=0, hi=179)
+    orange_sat_min: int = param(110, lo=0, hi=255)
+    orange_val_min: int = param(50, lo=0, hi=255)
+    min_object_area_frac: float = param(2e-4, lo=0.0, hi=0.5)
+    line_work_width_px: int = param(320, lo=32, hi=4096,
+                                    doc="lines are found on a copy this wide")
+    line_contrast_min: int = param(12, lo=0, hi=255)
+    line_min_length_frac: float = param(0.045, lo=0.0, hi=1.0)
+    max_range_m: float = param(8.0, lo=0.5, hi=100.0, doc="farther ground is ignored")
+    lowpass_sigma_m: float = param(0.05, lo=0.0, hi=2.0, doc="spatial low-pass of a "
+                                                             "frame's hits")
+    log_odds_hit: float = param(0.6, lo=0.0, hi=10.0, doc="a cell fully hit in one frame")
+    log_odds_miss: float = param(-0.3, lo=-10.0, hi=0.0, doc="a cell seen and not hit")
+    log_odds_min: float = param(-2.0, lo=-50.0, hi=0.0)
+    log_odds_max: float = param(3.5, lo=0.0, hi=50.0)
+    decay_per_s: float = param(0.05, lo=0.0, hi=100.0, doc="forgetting toward unknown")
 
 
 def detector_settings(params: VisionMapperParams) -> DetectorSettings:

@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from optctl.errors import FormatError
-from optctl.messages import LaserScan
+from optctl.core.errors import FormatError
+from optctl.core.messages import LaserScan
 
 #: values at or above this are the SICK's "no return" code in the logs we know (81.83, 81.91)
 DEFAULT_RANGE_MAX_M = 80.0

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optctl.errors import FormatError
+from optctl.core.errors import FormatError
 
 PASSABLE = frozenset(".GS")
 

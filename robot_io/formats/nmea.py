@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pynmea2
 
-from optctl.errors import FormatError
-from optctl.messages import FixStatus, GpsFix
+from optctl.core.errors import FormatError
+from optctl.core.messages import FixStatus, GpsFix
 
 MAX_LINE_BYTES = 256  # NMEA allows 82; proprietary sentences run longer
 KNOTS_TO_MPS = 1852.0 / 3600.0

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from optctl.errors import FormatError
-from optctl.messages import LaserScan, RawOdometry
+from optctl.core.errors import FormatError
+from optctl.core.messages import LaserScan, RawOdometry
 
 BEAMS = 682
 FIRST_RANGE_TOKEN = 24

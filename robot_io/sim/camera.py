@@ -18,13 +18,14 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 from numba import njit
 
-from optctl.messages import Image, Status
-from optctl.node import Node
-from optctl.params import CameraParams, RobotProfile
-from perception.vision.camera_model import CameraModel, Intrinsics, intrinsics_for
+from optctl.core.camera_model import CameraModel, CameraParams, Intrinsics, intrinsics_for
+from optctl.core.messages import Image, Status
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
 from robot_io.sim.world import World, rectangle, wall_quad
 
 GRASS_BGR = np.array([45, 125, 55], dtype=np.float32)
@@ -59,8 +60,6 @@ class GroundTexture:
     """The ground as a BGR image, 2 cm per texel: grass in 4 cm patches, painted lines."""
 
     def __init__(self, world: World, seed: int = 0):
-        import cv2
-
         xmin, ymin, xmax, ymax = world.bounds
         self.x0, self.y0 = xmin - MARGIN_M, ymin - MARGIN_M
         w = int(math.ceil((xmax - xmin + 2 * MARGIN_M) / TEXTURE_M))

@@ -18,10 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optctl.messages import GroundTruth, VelocityCommand
-from optctl.node import Node
-from optctl.params import RobotProfile, SimParams
+from optctl.core.messages import GroundTruth, VelocityCommand
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
 from robot_io.diff_drive import wheel_split
+from robot_io.sim.params import SimParams
 from robot_io.sim.world import World
 
 DEADMAN_S = 0.25  # a command older than this stops the wheels (a lost link must not run on)

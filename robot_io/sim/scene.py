@@ -23,8 +23,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from optctl.config import ConfigError, load_text, param
-from optctl.messages import Goal
+from optctl.core.config import ConfigError, load_text, param
+from optctl.core.messages import Goal
 
 COORD = 1e6  # |coordinate| bound, metres
 COLORS = ("orange", "white", "gray")

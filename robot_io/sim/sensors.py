@@ -13,17 +13,11 @@ import math
 
 import numpy as np
 
-from optctl.messages import FixStatus, GpsFix, LaserScan, RawOdometry, SonarPings
-from optctl.node import Node
-from optctl.params import (
-    MountPose,
-    RobotProfile,
-    SimGpsParams,
-    SimLidarParams,
-    SimOdometryParams,
-    SimSonarParams,
-)
-from robot_io.geodesy import enu_to_geodetic
+from optctl.core.geodesy import enu_to_geodetic
+from optctl.core.messages import FixStatus, GpsFix, LaserScan, RawOdometry, SonarPings
+from optctl.core.node import Node
+from optctl.core.robot import MountPose, RobotProfile
+from robot_io.sim.params import SimGpsParams, SimLidarParams, SimOdometryParams, SimSonarParams
 from robot_io.sim.robot import DiffDriveModel
 from robot_io.sim.world import World
 

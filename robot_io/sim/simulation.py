@@ -1,6 +1,6 @@
 """Assemble the simulator: a world, the robot model, the physics node and the sensors.
 
-``build_simulation(world, config, seed)`` gives a :class:`Simulation` whose ``nodes`` (in
+``build_simulation(world, profile, params, seed)`` gives a :class:`Simulation` whose ``nodes`` (in
 a fixed order: physics first, so sensors stepped at the same instant see the new state) go
 to an executor beside the stack's nodes. All randomness comes from one
 ``numpy.random.SeedSequence(seed)``, spawned per component in a fixed order that does not
@@ -14,10 +14,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from optctl.errors import UserError
-from optctl.messages import GroundTruth
-from optctl.node import Node
-from optctl.params import Config
+from optctl.core.errors import UserError
+from optctl.core.messages import GroundTruth
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
+from robot_io.sim.params import SimParams
 from robot_io.sim.robot import DiffDriveModel, SimRobot
 from robot_io.sim.scene import Pose2D
 from robot_io.sim.sensors import SimGps, SimLidar, SimOdometry, SimSonar
@@ -67,8 +68,8 @@ def _as_pose(start) -> Pose2D:
     return Pose2D(x=float(x), y=float(y), psi=float(rest[0]) if rest else 0.0)
 
 
-def build_simulation(world: World, config: Config, seed: int = 0, start=None,
-                     sensors: tuple[str, ...] = SENSORS) -> Simulation:
+def build_simulation(world: World, profile: RobotProfile, params: SimParams, seed: int = 0,
+                     start=None, sensors: tuple[str, ...] = SENSORS) -> Simulation:
     """The simulator's nodes for ``world``, robot at ``start`` (Pose2D or (x, y[, psi]);
     default: the world's start pose). ``sensors`` picks from ``SENSORS``."""
     unknown = set(sensors) - set(SENSORS)
@@ -77,7 +78,6 @@ def build_simulation(world: World, config: Config, seed: int = 0, start=None,
     pose = _as_pose(start) if start is not None else world.start
     if pose is None:
         raise UserError(f"world {world.name!r} has no start pose: give one (--start x,y,psi)")
-    profile, params = config.robot, config.sim
     if world.collides_pose(profile.footprint, pose.x, pose.y, pose.psi, 0.0):
         raise UserError(f"start pose ({pose.x:g}, {pose.y:g}, {pose.psi:g}) puts the robot's "
                         f"footprint into an obstacle of world {world.name!r}")

@@ -20,10 +20,12 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
+import cv2
 import numpy as np
 
-from optctl.errors import FormatError, UserError
-from optctl.messages import CSpaceGrid, Goal
+from optctl.core.errors import FormatError, UserError
+from optctl.core.messages import CSpaceGrid, Goal
+from robot_io.formats.movingai import read_map
 from robot_io.sim import raycast as rc
 from robot_io.sim.scene import (
     Box,
@@ -121,8 +123,6 @@ class World:
     @classmethod
     def from_movingai(cls, path: str | Path, resolution_m: float, **kwargs) -> World:
         """A grid world from a MovingAI ``.map`` (row 0 of the file is the top, max y)."""
-        from robot_io.formats.movingai import read_map
-
         blocked = read_map(path)
         kwargs.setdefault("name", Path(path).stem)
         return cls(grid=blocked[::-1], grid_resolution_m=resolution_m, **kwargs)
@@ -131,8 +131,6 @@ class World:
     def from_image(cls, path: str | Path, resolution_m: float, occupied_below: int = 128,
                    **kwargs) -> World:
         """A grid world from a PNG/PGM: pixels darker than ``occupied_below`` are occupied."""
-        import cv2
-
         image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if image is None:
             if not Path(path).is_file():

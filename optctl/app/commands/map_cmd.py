@@ -1,0 +1,198 @@
+"""``optctl map LOG``: build an occupancy map offline from a laser log and write a PNG.
+
+The map is built from every scan except every 10th; over the held-back scans,
+``endpoint_hit_ratio`` is the fraction of beam endpoints (returns only) that fall within
+one cell (8-neighbourhood) of an occupied cell: a map that explains scans it never saw.
+``scans_per_s`` is the integration rate (parsing excluded).
+
+A log format is one function in ``FORMATS``: ``reader(path, args, problems)`` yields
+``(LaserScan, (x, y, theta))`` with the laser's world pose, and appends one line per
+problem (skipped lines, with line numbers) to ``problems``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from optctl.core.errors import FormatError, UserError
+from optctl.core.output import emit
+from optctl.core.robot import MountPose, RobotProfile
+from perception.grid import GridParams
+from perception.lidar_mapper import LidarMapper, LidarMapperParams
+from robot_io.formats import urg
+from robot_io.formats.carmen import CarmenLog
+
+HOLD_OUT_EVERY = 10
+#: offline survey maps: a return outweighs ~28 free passes, so people walking through a
+#: log fade while every surface seen a few times stays (ACES: 0.953 of held-back endpoints
+#: explained, against 0.863 with the live mapper's -0.4 that clears people at once)
+SURVEY_MISS = -0.03
+#: the largest range of a log is its "no return" code when at least this share of beams
+#: reads it (SICK logs: 81.83 or 81.91 m; ACES: 50 m)
+NO_RETURN_SHARE = 0.001
+
+
+def carmen_scans(path: str, args, problems: list[str]) -> Iterator:
+    """CARMEN ``FLASER``/``ROBOTLASER1``/``LASER_READING`` scans with their logged poses."""
+    log = CarmenLog(path, kinds=("FLASER", "ROBOTLASER1", "LASER_READING"))
+    records = list(log.scans())
+    if log.report():
+        problems.append(log.report())
+    if not records:
+        raise FormatError("no laser scans (FLASER, ROBOTLASER1, LASER_READING) found", path)
+    range_max = args.max_range
+    if range_max is None:
+        ranges = np.concatenate([r.ranges for r in records])
+        top = float(ranges.max())
+        share = np.count_nonzero(ranges >= top - 1e-3) / len(ranges)
+        range_max = top - 0.01 if share >= NO_RETURN_SHARE else top
+    for index, record in enumerate(records):
+        yield record.to_message(stamp=float(index), range_max=range_max), (
+            record.x, record.y, record.theta)
+
+
+def urg04lx_scans(path: str, args, problems: list[str]) -> Iterator:
+    """BreezySLAM's Hokuyo URG-04LX logs, posed by the wheel encoders alone (raw odometry)."""
+    log = urg.read_urg(path)
+    if log.skipped_lines:
+        problems.append(f"{Path(path).name}: skipped {len(log.skipped_lines)} malformed "
+                        f"line(s) (first: line {log.skipped_lines[0]})")
+    for scan, pose in urg.scans_with_poses(log):
+        if args.max_range is not None:
+            scan = dataclasses.replace(scan, range_max=args.max_range)
+        yield scan, pose
+
+
+FORMATS: dict[str, Callable] = {"carmen": carmen_scans, "urg04lx": urg04lx_scans}
+#: file extension -> format when --format is auto (anything else: carmen)
+EXTENSIONS = {".dat": "urg04lx"}
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("log", help="laser log (CARMEN text, plain or .gz; URG-04LX .dat)")
+    parser.add_argument("--format", choices=("auto", *FORMATS), default="auto",
+                        help="log format (default: from the extension, .dat = urg04lx, "
+                             "else carmen)")
+    parser.add_argument("--out", help="PNG to write (default: LOG's name + .map.png here)")
+    parser.add_argument("--resolution", type=float, default=0.05, help="metres per cell")
+    parser.add_argument("--max-range", type=float, default=None,
+                        help="ranges above this are no return (default: detect the log's "
+                             "no-return code)")
+    parser.add_argument("--log-odds-miss", type=float, default=SURVEY_MISS,
+                        help="free-space update per beam (default %(default)s: a survey "
+                             "map keeps what was seen; the live mapper's default is "
+                             "lidar_mapper.log_odds_miss)")
+    parser.add_argument("--json", action="store_true", help="last line: one JSON object")
+
+
+def build_map(scans: list, resolution_m: float, log_odds_miss: float = SURVEY_MISS):
+    """Map from every scan but every 10th; returns the mapper, held-back scans and the
+    integration time in seconds."""
+    poses = np.array([pose for _, pose in scans])
+    lo, hi = poses[:, :2].min(axis=0), poses[:, :2].max(axis=0)
+    # sized to the trajectory plus 10 m: the grid rarely has to grow while timed; every
+    # return of the log is used (and judged), however far
+    params = LidarMapperParams(grid=GridParams(resolution_m=resolution_m,
+                                               initial_size_m=float((hi - lo).max()) + 20.0),
+                               log_odds_miss=log_odds_miss,
+                               max_range_m=max(float(s.range_max) for s, _ in scans))
+    robot = dataclasses.replace(RobotProfile(), lidar_mount=MountPose())
+    mapper = LidarMapper(params, robot, center=tuple((lo + hi) / 2))
+    held, used = [], 0
+    start = time.perf_counter()
+    for index, (scan, pose) in enumerate(scans):
+        if index % HOLD_OUT_EVERY == HOLD_OUT_EVERY - 1:
+            held.append((scan, pose))
+        elif mapper.integrate(scan, pose) is None:
+            used += 1
+    return mapper, held, used, time.perf_counter() - start
+
+
+def endpoint_hit_ratio(mapper, scans: list) -> tuple[float, int]:
+    """Share of the returns' endpoints within one cell of an occupied cell, and their count."""
+    grid = mapper.grid
+    near = ndimage.binary_dilation(grid.occupied(), np.ones((3, 3), dtype=bool))
+    h, w = near.shape
+    hits = total = 0
+    for scan, (x, y, theta) in scans:
+        r = scan.ranges.astype(np.float64)
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max) & (
+                r <= mapper.params.max_range_m)
+        a = theta + scan.angles()[ok]
+        col, row = grid.to_cells(x + r[ok] * np.cos(a), y + r[ok] * np.sin(a))
+        col, row = np.floor(col).astype(np.int64), np.floor(row).astype(np.int64)
+        inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        hits += int(np.count_nonzero(near[row[inside], col[inside]]))
+        total += int(ok.sum())
+    return (hits / total if total else float("nan")), total
+
+
+def write_png(mapper, path: str) -> tuple[int, int]:
+    """The occupancy picture as the reference maps draw it (occupied black, free white,
+    unknown grey) cropped to what was seen, +y up; returns its size."""
+    grid = mapper.grid
+    image = np.full(grid.shape, 128, dtype=np.uint8)
+    image[grid.logodds < grid.model.free_below] = 255
+    image[grid.occupied()] = 0
+    image = image[::-1]
+    seen = np.nonzero(image != 128)
+    if len(seen[0]):
+        r0, r1 = seen[0].min(), seen[0].max() + 1
+        c0, c1 = seen[1].min(), seen[1].max() + 1
+        image = image[max(0, r0 - 10):r1 + 10, max(0, c0 - 10):c1 + 10]
+    if not cv2.imwrite(path, image):
+        raise UserError(f"cannot write {path}")
+    return image.shape[1], image.shape[0]
+
+
+def main(args) -> int:
+    if not args.resolution > 0:
+        raise UserError(f"--resolution must be > 0, got {args.resolution}")
+    log_format = getattr(args, "format", None) or "auto"
+    if log_format == "auto":
+        log_format = EXTENSIONS.get(Path(args.log).suffix.lower(), "carmen")
+    reader = FORMATS[log_format]
+    problems: list[str] = []
+    start = time.perf_counter()
+    scans = list(reader(args.log, args, problems))
+    parse_s = time.perf_counter() - start
+    if not args.log_odds_miss <= 0:
+        raise UserError(f"--log-odds-miss must be <= 0, got {args.log_odds_miss}")
+    mapper, held, used, integrate_s = build_map(scans, args.resolution, args.log_odds_miss)
+    ratio, endpoints = endpoint_hit_ratio(mapper, held)
+    start = time.perf_counter()
+    mapper.cspace.full_refresh()
+    inflate_ms = (time.perf_counter() - start) * 1e3
+    out = args.out or f"{Path(args.log).name.split('.')[0]}.map.png"
+    width, height = write_png(mapper, out)
+    for problem in problems:
+        print(f"warning: {problem}")
+    figures = {
+        "log": args.log,
+        "scans": len(scans),
+        "scans_integrated": used,
+        "scans_held_back": len(held),
+        "endpoints_checked": endpoints,
+        "endpoint_hit_ratio": ratio,
+        "scans_per_s": used / integrate_s if integrate_s > 0 else float("inf"),
+        "parse_s": parse_s,
+        "inflate_ms": inflate_ms,
+        "range_max_m": scans[0][0].range_max,
+        "resolution_m": args.resolution,
+        "log_odds_miss": args.log_odds_miss,
+        "grid_cells": list(mapper.grid.shape),
+        "bad_beams": mapper.bad_beams,
+        "problems": problems,
+        "png": out,
+        "png_size": [width, height],
+    }
+    emit(figures, args.json)
+    return 0

@@ -1,0 +1,163 @@
+"""What a run reports, from topics only (never node internals), so the figures are the same
+whether the nodes share this process or talk over Zenoh."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from optctl.control.speed_plan import Limits, plan
+from optctl.core.bus import Bus
+from optctl.core.messages import (
+    CrawlerState,
+    GroundTruth,
+    PathList,
+    PoseEstimate,
+    PoseGoal,
+    SegType,
+    Status,
+)
+from planning.segments import from_path_list
+
+
+@dataclass
+class GoalRecord:
+    goal_id: int
+    index: int
+    started_s: float
+    reached_s: float | None = None
+    final_path: PathList | None = None
+
+
+def _lateral(x: float, y: float, state: CrawlerState) -> float:
+    """Signed offset of (x, y) from the desired pose, across the desired heading."""
+    return (-(x - state.x_des) * math.sin(state.psi_des)
+            + (y - state.y_des) * math.cos(state.psi_des))
+
+
+@dataclass
+class RunMonitor:
+    """Figures of a run, from topics: goals, collisions, lateral error, plans, fallbacks."""
+
+    goal_count: int
+    goals: dict[int, GoalRecord] = field(default_factory=dict)
+    reached: int = 0
+    collisions: int = 0
+    max_lateral_error_m: float = 0.0
+    lateral_samples: int = 0
+    planner_state: str = "idle"
+    planner_states: dict[str, int] = field(default_factory=dict)
+    replans: int = 0
+    plans: int = 0
+    fallbacks: int = 0
+    done: bool = False
+    truth: GroundTruth | None = None
+    crawler: CrawlerState | None = None
+    current_goal: PoseGoal | None = None
+    stopped_since_s: float | None = None
+    partial_stall_s: float = 8.0
+    has_truth: bool = False
+    pose: PoseEstimate | None = None
+    max_estimate_error_m: float = 0.0  # pose estimate vs. the simulator's truth
+    max_tracking_error_m: float = 0.0  # the estimate's lateral offset: what steering sees
+
+    def attach(self, bus: Bus) -> RunMonitor:
+        bus.on("sim/ground_truth", self._truth)
+        bus.on("pose_actual", self._pose)
+        bus.on("crawler_des_state", self._crawler)
+        bus.on("pose_goal", self._goal)
+        bus.on("path_list", self._path)
+        bus.on("goal_publisher/status", self._goal_status)
+        bus.on("planner/status", self._planner_status)
+        bus.on("steering/status", self._steering_status)
+        return self
+
+    def _truth(self, truth: GroundTruth) -> None:
+        self.has_truth = True
+        self._observe(truth)
+
+    def _observe(self, truth: GroundTruth) -> None:
+        if truth.collided and not (self.truth is not None and self.truth.collided):
+            self.collisions += 1
+        self.truth = truth
+        moving = abs(truth.speed) > 0.02 or abs(truth.spin) > 0.02
+        if moving:
+            self.stopped_since_s = None
+        elif self.stopped_since_s is None:
+            self.stopped_since_s = truth.stamp
+
+    def _pose(self, pose: PoseEstimate) -> None:
+        """Without a simulator (replay, hardware) the estimate stands in for the truth."""
+        self.pose = pose
+        if self.has_truth and pose.is_finite and self.truth is not None:
+            self.max_estimate_error_m = max(self.max_estimate_error_m, math.hypot(
+                pose.x - self.truth.x, pose.y - self.truth.y))
+        if not self.has_truth and pose.is_finite:
+            self._observe(GroundTruth(pose.stamp, pose.x, pose.y, pose.psi, pose.speed,
+                                      pose.spin))
+
+    def _crawler(self, state: CrawlerState) -> None:
+        self.crawler = state
+        truth = self.truth
+        if truth is None or state.seg_type == SegType.SPIN_IN_PLACE:
+            return
+        self.max_lateral_error_m = max(self.max_lateral_error_m,
+                                       abs(_lateral(truth.x, truth.y, state)))
+        self.lateral_samples += 1
+        pose = self.pose
+        if pose is not None and pose.is_finite:
+            self.max_tracking_error_m = max(self.max_tracking_error_m,
+                                            abs(_lateral(pose.x, pose.y, state)))
+
+    def _goal(self, goal: PoseGoal) -> None:
+        self.current_goal = goal
+        if goal.goal_id not in self.goals:
+            self.goals[goal.goal_id] = GoalRecord(goal.goal_id, goal.index, goal.stamp)
+
+    def _path(self, path: PathList) -> None:
+        record = self.goals.get(path.goal_id)
+        if record is not None and record.reached_s is None:
+            record.final_path = path
+
+    def _goal_status(self, status: Status) -> None:
+        reached = dict(status.counters).get("reached", self.reached)
+        for record in self.goals.values():  # sub-goals 0 .. reached-1 are behind us
+            if record.index < reached and record.reached_s is None:
+                record.reached_s = status.stamp
+        self.reached = reached
+        self.done = status.state == "done"
+
+    def _planner_status(self, status: Status) -> None:
+        self.planner_state = status.state
+        self.planner_states[status.state] = self.planner_states.get(status.state, 0) + 1
+        counters = dict(status.counters)
+        self.plans = sum(v for k, v in counters.items() if k.startswith("plans_"))
+        self.replans = self.plans - counters.get("plans_goal", 0)
+
+    def _steering_status(self, status: Status) -> None:
+        self.fallbacks = sum(v for k, v in status.counters if k.startswith("fallback_"))
+
+    def unreachable(self, now: float) -> bool:
+        """The planner reports a partial path and the robot has stood still at its end."""
+        return (self.planner_state == "partial" and self.crawler is not None
+                and self.crawler.done and self.stopped_since_s is not None
+                and now - self.stopped_since_s >= self.partial_stall_s)
+
+    def finished(self, now: float) -> bool:
+        return self.done or self.unreachable(now)
+
+    def optimal_time_ratio(self, profile) -> float | None:
+        """Worst (time to reach a goal) / (time-optimal traversal of the final path to it)."""
+        limits = Limits.from_robot(profile)
+        ratios = []
+        for record in self.goals.values():
+            if record.reached_s is None or record.final_path is None:
+                continue
+            segments = from_path_list(record.final_path)
+            optimum = plan(segments, limits).time_s() if segments else 0.0
+            taken = record.reached_s - record.final_path.stamp
+            if optimum > 0.5:  # a goal reached with (almost) no motion has no ratio
+                ratios.append(taken / optimum)
+        return max(ratios) if ratios else None
+
+

@@ -1,0 +1,93 @@
+"""The node registry: each stack node's name, config section and factory, and the ``Config``
+they make up (a section per node, as Nav2 does, plus the robot profile).
+
+``build_node(name, config)`` is the one place a node of the stack is constructed, so ``optctl
+run``, ``optctl node``, ``optctl replay`` and the distributed run all build the same nodes.
+Each node module owns its parameters dataclass; this module only gathers them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from optctl.app.faults import FaultParams
+from optctl.control.collision_guard import CollisionGuard, CollisionGuardParams
+from optctl.control.crawler import CrawlerParams, PathCrawler
+from optctl.control.speed_profiler import SpeedProfiler, SpeedProfilerParams
+from optctl.control.steering import Steering, SteeringParams
+from optctl.core.camera_model import CameraParams, intrinsics_for
+from optctl.core.config import load_file, param
+from optctl.core.errors import UserError
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
+from perception.lidar_mapper import LidarMapperNode, LidarMapperParams
+from perception.pose_estimator import PoseEstimatorNode, PoseEstimatorParams
+from perception.sonar_mapper import SonarMapperNode, SonarMapperParams
+from perception.vision.mapper import VisionMapperNode, VisionMapperParams
+from planning.goal_publisher import GoalPublisher, GoalPublisherParams, GoalSpec
+from planning.planner import PathPlanner, PlannerParams
+from robot_io.driver_params import DriversParams
+from robot_io.sim.params import SimParams
+from robot_io.transport import TransportParams
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration file: one section per node plus the robot profile."""
+
+    robot: RobotProfile = param(default_factory=RobotProfile)
+    sim: SimParams = param(default_factory=SimParams)
+    goal_publisher: GoalPublisherParams = param(default_factory=GoalPublisherParams)
+    pose_estimator: PoseEstimatorParams = param(default_factory=PoseEstimatorParams)
+    lidar_mapper: LidarMapperParams = param(default_factory=LidarMapperParams)
+    sonar_mapper: SonarMapperParams = param(default_factory=SonarMapperParams)
+    planner: PlannerParams = param(default_factory=PlannerParams)
+    crawler: CrawlerParams = param(default_factory=CrawlerParams)
+    speed_profiler: SpeedProfilerParams = param(default_factory=SpeedProfilerParams)
+    steering: SteeringParams = param(default_factory=SteeringParams)
+    collision_guard: CollisionGuardParams = param(default_factory=CollisionGuardParams)
+    camera: CameraParams = param(default_factory=CameraParams)
+    vision_mapper: VisionMapperParams = param(default_factory=VisionMapperParams)
+    drivers: DriversParams = param(default_factory=DriversParams)
+    transport: TransportParams = param(default_factory=TransportParams)
+    faults: FaultParams = param(default_factory=FaultParams)
+
+
+def load_config(path=None) -> Config:
+    """The shipped defaults, overridden by the YAML file at ``path`` if given."""
+    return Config() if path is None else load_file(path, Config, base=Config())
+
+
+#: each stack node's factory, in the order the simulated executor steps them at one instant:
+#: estimate, map, then plan, crawl, profile, steer (so a command uses this instant's data)
+NODE_FACTORIES: dict[str, Callable[..., Node]] = {
+    "pose_estimator": lambda c, mission: PoseEstimatorNode(c.pose_estimator, c.robot),
+    "lidar_mapper": lambda c, mission: LidarMapperNode(c.lidar_mapper, c.robot),
+    "sonar_mapper": lambda c, mission: SonarMapperNode(c.sonar_mapper, c.robot),
+    "vision_mapper": lambda c, mission: VisionMapperNode(c.vision_mapper, c.robot,
+                                                         intrinsics_for(c.camera)),
+    "goal_publisher": lambda c, mission: GoalPublisher(c.goal_publisher, c.robot,
+                                                       mission=mission),
+    "planner": lambda c, mission: PathPlanner(c.planner, c.robot),
+    "crawler": lambda c, mission: PathCrawler(c.crawler, c.robot),
+    "speed_profiler": lambda c, mission: SpeedProfiler(c.speed_profiler, c.robot),
+    "steering": lambda c, mission: Steering(
+        c.steering, c.robot, cmd_topic="cmd_vel/steering",
+        profile_fraction=c.speed_profiler.authority_fraction),
+    "collision_guard": lambda c, mission: CollisionGuard(c.collision_guard, c.robot),
+}
+STACK_NODES = tuple(NODE_FACTORIES)
+
+
+def build_node(name: str, config: Config, *, mission=None) -> Node:
+    """A stack node by its name (see ``STACK_NODES``), configured from ``config``."""
+    factory = NODE_FACTORIES.get(name)
+    if factory is None:
+        raise UserError(f"unknown node {name!r} (nodes: {', '.join(STACK_NODES)})")
+    return factory(config, mission)
+
+
+def mission_of(goals) -> tuple:
+    """The goal publisher's mission (a sequence of single-pose sub-goals) from Goals."""
+    return tuple((GoalSpec(g.x, g.y, g.psi, tolerance_m=None),) for g in goals)

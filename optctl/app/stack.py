@@ -1,0 +1,246 @@
+"""The whole node graph of DESIGN.md §1 wired in one process and run to completion: drivers
+(or the simulator), the registry's nodes, the run monitor, faults, recording, live view."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import TextIO
+
+from optctl.app.faults import FaultInjector, FaultParams
+from optctl.app.live_view import FoxgloveView
+from optctl.app.monitor import RunMonitor
+from optctl.app.registry import STACK_NODES, Config, build_node, mission_of
+from optctl.core.bus import Bus
+from optctl.core.errors import UserError
+from optctl.core.executors import RealTimeExecutor, SimExecutor
+from optctl.core.node import Node
+from optctl.core.output import table
+from robot_io.drivers import backend_kind, build_drivers, simulate
+from robot_io.recording import BagRecorder
+from robot_io.sim.camera import SimCamera
+
+# --------------------------------------------------------------------------- running
+
+
+@dataclass
+class StackOptions:
+    seed: int = 0
+    duration_s: float = 600.0
+    realtime: bool = False
+    record: str | None = None
+    foxglove: bool = False
+    foxglove_port: int = 8765
+    distributed: bool = False
+    progress: TextIO | None = None
+    vision: bool = True
+    epoch_s: float | None = None  # a time.time() shared by the processes of one run
+
+
+@dataclass
+class Stack:
+    """A wired run: the executor with every node, the simulation and the observers."""
+
+    executor: SimExecutor | RealTimeExecutor
+    simulation: object
+    monitor: RunMonitor
+    nodes: dict[str, Node]
+    closers: list[Callable[[], None]] = field(default_factory=list)
+    outputs: list[str] = field(default_factory=list)
+
+    def close(self) -> None:
+        self.executor.close()
+        for close in self.closers:
+            close()
+
+
+def placed_in(config: Config, start) -> Config:
+    """The config of a robot placed at a known start in a simulated world.
+
+    The map frame is the world's: the pose estimator starts from the start pose (as a robot
+    set down at a surveyed start) and uses the simulated GPS's datum, unless the user's
+    config already says otherwise.
+    """
+    estimator, gps = config.pose_estimator, config.sim.gps
+    if estimator.datum_latitude_deg is None or estimator.datum_longitude_deg is None:
+        estimator = replace(estimator, datum_latitude_deg=gps.datum_latitude_deg,
+                            datum_longitude_deg=gps.datum_longitude_deg)
+    if (estimator.initial_x_m, estimator.initial_y_m, estimator.initial_psi_rad) == (0, 0, 0):
+        estimator = replace(estimator, initial_x_m=start.x, initial_y_m=start.y,
+                            initial_psi_rad=start.psi)
+    goals = config.goal_publisher
+    if goals.datum_latitude_deg is None or goals.datum_longitude_deg is None:
+        goals = replace(goals, datum_latitude_deg=gps.datum_latitude_deg,
+                        datum_longitude_deg=gps.datum_longitude_deg)
+    return replace(config, pose_estimator=estimator, goal_publisher=goals)
+
+
+def build_stack(config: Config, world, goals: Sequence, start, options: StackOptions,
+                node_names: Sequence[str] = STACK_NODES, bus: Bus | None = None) -> Stack:
+    kind = backend_kind(config.drivers)
+    simulation = None
+    if kind == "sim":
+        simulation = simulate(config.drivers, config.robot, config.sim, world, options.seed,
+                              start)
+        config = placed_in(config, simulation.robot.state)
+        drivers = simulation.nodes
+    else:
+        drivers = build_drivers(config.drivers, config.robot, config.sim, world, options.seed)
+    bus = bus or Bus()
+    realtime = options.realtime or kind == "hardware"
+    if not realtime:
+        # simulated time stands still while a node computes: a wall-clock budget on the
+        # MPC would only make a run depend on the machine's load (its iteration cap stays)
+        config = replace(config, steering=replace(config.steering, time_budget_ms=1000.0))
+    executor = (RealTimeExecutor(bus=bus, epoch_s=options.epoch_s) if realtime
+                else SimExecutor(bus=bus))
+    monitor = RunMonitor(goal_count=len(goals)).attach(bus)
+    stack = Stack(executor, simulation, monitor, {})
+    for node in drivers:
+        executor.add(node)
+    if simulation is not None and options.vision and "vision_mapper" in node_names:
+        camera = replace(config.camera, rate_hz=config.sim.camera_rate_hz)
+        executor.add(SimCamera(camera, config.robot, world, simulation.robot,
+                               seed=options.seed))
+    mission = mission_of(goals)
+    for name in STACK_NODES:
+        if name in node_names and (options.vision or name != "vision_mapper"):
+            stack.nodes[name] = executor.add(build_node(name, config, mission=mission))
+    if simulation is not None:  # config.faults: injected around devices and topics
+        inject_faults(config, stack, options.seed)
+    if options.record:
+        recorder = BagRecorder(options.record).attach(bus)
+        stack.closers.append(recorder.close)
+        stack.outputs.append(options.record)
+    if options.foxglove:
+        view = FoxgloveView(config.robot, port=options.foxglove_port).attach(bus)
+        stack.closers.append(view.close)
+    return stack
+
+
+def inject_faults(config: Config, stack: Stack, seed: int) -> FaultInjector | None:
+    """Add the faults ``config.faults`` enables to a built stack; nothing at all when every
+    fault is off."""
+    if config.faults == FaultParams():
+        return None
+    if stack.simulation is None:
+        raise UserError("faults (config section 'faults') need the simulator")
+    gps = config.sim.gps
+    injector = FaultInjector(config.faults, config.robot,
+                             (gps.datum_latitude_deg, gps.datum_longitude_deg),
+                             stack.simulation, seed)
+    if not injector.windows:
+        return None
+    return injector.attach(stack.executor, stack.nodes)
+
+
+class Progress:
+    """A live line on a terminal; otherwise a line every ``every_s`` simulated seconds."""
+
+    def __init__(self, stream: TextIO | None, every_s: float = 10.0):
+        self.stream = stream
+        self.tty = bool(stream) and stream.isatty()
+        self.every_s = every_s
+        self._next = 0.0
+        self._last_wall = 0.0
+
+    def update(self, now: float, wall: float, monitor: RunMonitor) -> None:
+        if self.stream is None:
+            return
+        if self.tty and wall - self._last_wall < 0.1:
+            return
+        if not self.tty and now < self._next:
+            return
+        self._last_wall = wall
+        self._next = now + self.every_s
+        truth, goal = monitor.truth, monitor.current_goal
+        distance = speed = float("nan")
+        if truth is not None:
+            speed = truth.speed
+            if goal is not None:
+                distance = min(math.hypot(g.x - truth.x, g.y - truth.y)
+                               for g in goal.alternatives)
+        rtf = now / wall if wall > 0 else float("inf")
+        line = (f"t={now:7.1f} s  goal {monitor.reached + (0 if monitor.done else 1)}/"
+                f"{monitor.goal_count}  to goal {distance:6.2f} m  speed {speed:5.2f} m/s  "
+                f"planner {monitor.planner_state:<8}  rtf {rtf:6.1f}x")
+        self.stream.write(("\r" + line) if self.tty else line + "\n")
+        self.stream.flush()
+
+    def finish(self) -> None:
+        if self.stream is not None and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def summarize(stack: Stack, config: Config, sim_time_s: float, wall_s: float) -> dict:
+    monitor = stack.monitor
+    ratio = monitor.optimal_time_ratio(config.robot)
+    return {
+        "goals": monitor.goal_count,
+        "reached": monitor.reached,
+        "collisions": (None if stack.simulation is None
+                       else max(monitor.collisions, stack.simulation.collisions)),
+        "sim_time_s": round(sim_time_s, 3),
+        "wall_time_s": round(wall_s, 3),
+        "real_time_factor": round(sim_time_s / wall_s, 2) if wall_s > 0 else None,
+        "max_lateral_error_m": round(monitor.max_lateral_error_m, 4),
+        "max_tracking_error_m": round(monitor.max_tracking_error_m, 4),
+        "max_estimate_error_m": round(monitor.max_estimate_error_m, 4),
+        "replans": monitor.replans,
+        "plans": monitor.plans,
+        "optimal_time_ratio": None if ratio is None else round(ratio, 3),
+        "fallbacks": monitor.fallbacks,
+        "unreachable": monitor.unreachable(sim_time_s),
+        "partial_reported": monitor.planner_states.get("partial", 0) > 0,
+        "planner_state": monitor.planner_state,
+        "node_failures": dict(stack.executor.failures.counts),
+        "outputs": list(stack.outputs),
+    }
+
+
+def run_stack(config: Config, world, goals, start, options: StackOptions) -> dict:
+    """Build the stack, run it until every goal is reached, a goal proves unreachable, or
+    ``duration_s`` passes; return the summary (see :func:`summarize`)."""
+    stack = build_stack(config, world, goals, start, options)
+    progress = Progress(options.progress)
+    wall0 = time.perf_counter()
+    executor = stack.executor
+    try:
+        if isinstance(executor, SimExecutor):
+            chunk = 0.5
+            while executor.now < options.duration_s:
+                executor.run_for(min(chunk, options.duration_s - executor.now),
+                                 until=lambda: stack.monitor.finished(executor.now))
+                progress.update(executor.now, time.perf_counter() - wall0, stack.monitor)
+                if stack.monitor.finished(executor.now):
+                    break
+            sim_time = executor.now
+        else:
+            executor.start()
+            while executor.now < options.duration_s:
+                executor.run_for(min(0.2, options.duration_s - executor.now))
+                progress.update(executor.now, time.perf_counter() - wall0, stack.monitor)
+                if stack.monitor.finished(executor.now):
+                    break
+            sim_time = executor.now
+    finally:
+        progress.finish()
+        stack.close()
+    return summarize(stack, config, sim_time, time.perf_counter() - wall0)
+
+
+def summary_text(summary: dict) -> str:
+    verdict = ("all goals reached" if summary["reached"] == summary["goals"]
+               else "goal unreachable (partial path)" if summary.get("unreachable")
+               else "stopped before reaching every goal")
+    rows = {k: v for k, v in summary.items() if k not in ("outputs", "node_failures")}
+    text = table(rows, title=f"optctl run: {verdict}")
+    if summary.get("node_failures"):
+        text += "\nnode failures: " + ", ".join(f"{k} x{v}" for k, v in
+                                                 summary["node_failures"].items())
+    if summary.get("outputs"):
+        text += "\nwrote: " + ", ".join(summary["outputs"])
+    return text

@@ -1,0 +1,268 @@
+"""The steering node (``pose_actual`` + ``crawler_des_state`` + ``speed_nominal`` ->
+``cmd_vel``), with the MPC by default and Newman's law or pure pursuit by choice.
+
+It also reads ``path_list`` so the reference over the horizon sees curvature changes and
+spins coming (the crawler state alone only knows the present segment): the reference speed
+is ``speed_nominal`` extrapolated with its acceleration, the reference spin is the path's
+curvature times that speed along the way (the spin rate itself on spins).
+A pose with NaN/inf is counted and skipped; with no valid pose for ``pose_timeout_s``, or
+no ``speed_nominal`` / crawler state for ``input_timeout_s`` (their producer died), the
+node commands a rate-limited stop (the base's deadman covers this node's own death).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from optctl.control.control_laws import (
+    Command,
+    Controller,
+    ControlLimits,
+    LinearLaw,
+    Pose,
+    PurePursuit,
+    Reference,
+    saturate,
+)
+from optctl.control.mpc import MpcController, MpcWeights
+from optctl.control.speed_plan import Limits, plan
+from optctl.core.config import param
+from optctl.core.messages import (
+    CrawlerState,
+    PathList,
+    PathSegment,
+    PoseEstimate,
+    SegType,
+    SpeedNominal,
+    Status,
+    VelocityCommand,
+)
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
+from optctl.core.watchdog import Watchdog
+from planning import segments as geometry
+
+
+@dataclass(frozen=True)
+class SteeringParams:
+    rate_hz: float = param(50.0, lo=1.0, hi=1000.0)
+    controller: str = param("mpc", choices=("mpc", "linear", "pure_pursuit"))
+    horizon_steps: int = param(20, lo=2, hi=500)
+    horizon_dt_s: float = param(0.05, lo=0.001, hi=1.0)
+    actuator_lag_s: float = param(0.1, lo=0.01, hi=5.0, doc="first-order lag the MPC models")
+    time_budget_ms: float = param(10.0, lo=0.0, hi=1000.0, open_lo=True,
+                                  doc="an MPC step over this falls back to the linear law")
+    max_iterations: int = param(400, lo=1, hi=100000)
+    weight_following: float = param(20.0, lo=0.0, hi=1e6)
+    weight_lateral: float = param(400.0, lo=0.0, hi=1e6)
+    weight_heading: float = param(20.0, lo=0.0, hi=1e6)
+    weight_terminal_factor: float = param(5.0, lo=0.0, hi=1e6)
+    weight_speed: float = param(0.5, lo=0.0, hi=1e6, open_lo=True)
+    weight_spin: float = param(0.2, lo=0.0, hi=1e6, open_lo=True)
+    weight_speed_rate: float = param(2.0, lo=0.0, hi=1e6)
+    weight_spin_rate: float = param(0.5, lo=0.0, hi=1e6)
+    reverse_speed_mps: float = param(0.3, lo=0.0, hi=20.0,
+                                     doc="fastest reverse allowed to correct overshoot")
+    linear_length_m: float = param(0.8, lo=0.05, hi=100.0,
+                                   doc="Newman's law: k_d = 1/L^2, k_psi = 2/L")
+    following_gain: float = param(1.0, lo=0.0, hi=100.0, doc="1/s, speed per metre ahead")
+    spin_gain: float = param(3.0, lo=0.0, hi=100.0, doc="1/s on spins")
+    max_heading_correction_rad: float = param(0.8, lo=0.0, hi=1.6, open_lo=True)
+    lookahead_m: float = param(0.8, lo=0.05, hi=100.0, doc="pure pursuit's carrot distance")
+    pose_timeout_s: float = param(0.1, lo=0.0, hi=10.0, open_lo=True,
+                                  doc="no valid pose for this long: command a stop (as "
+                                      "the speed profiler's watchdog)")
+    input_timeout_s: float = param(0.1, lo=0.0, hi=10.0, open_lo=True,
+                                   doc="speed_nominal or crawler state older than this: "
+                                       "command a stop")
+    status_every: int = param(10, lo=1, hi=100000, doc="publish status every N steps")
+
+
+class PathReference:
+    """Turns a crawler state and nominal speed into a :class:`Reference` on one path.
+
+    The extrapolated speed is capped by the path's braking curve (``profile.plan`` with the
+    profiler's limits), so the horizon sees a stop at a spin or at the end coming before
+    ``speed_nominal`` starts to fall, and the MPC does not speed up into it.
+    """
+
+    def __init__(self, segments: Sequence[PathSegment], limits: Limits):
+        self.segments = tuple(segments)
+        self.plan = plan(self.segments, limits, start_speed=None)
+        lengths = np.array([s.length for s in self.segments])
+        self.starts = np.concatenate([[0.0], np.cumsum(lengths)])
+        self.kappa = np.array([s.curvature for s in self.segments])
+        self.is_spin = np.array([s.seg_type == SegType.SPIN_IN_PLACE for s in self.segments])
+        self._times: dict[tuple[int, float], np.ndarray] = {}  # dt·k over a horizon
+
+    def build(self, state: CrawlerState, speed: float, accel: float, horizon: int,
+              dt_s: float, lookahead_m: float) -> Reference:
+        t = self._times.get((horizon, dt_s))
+        if t is None:
+            t = self._times[horizon, dt_s] = dt_s * np.arange(horizon)
+        v = np.maximum(speed + accel * t, 0.0)
+        if accel < 0:  # once stopped, it stays stopped
+            stop = np.flatnonzero(v == 0.0)
+            if stop.size:
+                v[stop[0]:] = 0.0
+        if state.done:
+            v[:] = 0.0
+        i = state.seg_index
+        on_spin = bool(self.is_spin[i])
+        travelled = np.zeros(horizon)
+        np.cumsum(0.5 * (v[1:] + v[:-1]) * dt_s, out=travelled[1:])
+        k, offset = self.plan.motion_of(i)
+        v[1:] = np.minimum(v[1:], self.plan.motions[k].speed_at(
+            offset + state.lseg_des + travelled[1:]))
+        np.cumsum(0.5 * (v[1:] + v[:-1]) * dt_s, out=travelled[1:])
+        s = self.starts[i] + state.lseg_des + travelled
+        j = np.searchsorted(self.starts, s, side="right") - 1
+        j = np.maximum(np.minimum(j, len(self.segments) - 1, out=j), i, out=j)
+        # a different kind of segment ahead (spin <-> travel) means rest there
+        changed = self.is_spin[j] != on_spin
+        if on_spin:
+            speeds = np.zeros(horizon)
+            spins = np.where(changed, 0.0, np.sign(self.kappa[i]) * v)
+        else:
+            speeds = np.where(changed, 0.0, v)
+            spins = np.where(self.is_spin[j], 0.0, self.kappa[j]) * speeds
+        carrot = None
+        if not on_spin:
+            carrot = self._carrot(i, state.lseg_des, lookahead_m)
+        return Reference(state.x_des, state.y_des, state.psi_des, speeds, spins, on_spin,
+                         carrot)
+
+    def _carrot(self, index: int, lseg: float, distance: float) -> tuple[float, float]:
+        """The path point ``distance`` ahead, without crossing a spin; past the end of the
+        run it goes on along the final heading, so the carrot never collapses onto us."""
+        segs = self.segments
+        left = distance
+        s = lseg
+        while True:
+            seg = segs[index]
+            if seg.length - s >= left:
+                x, y, _ = geometry.pose_at(seg, s + left)
+                return float(x), float(y)
+            left -= seg.length - s
+            if index + 1 >= len(segs) or segs[index + 1].seg_type == SegType.SPIN_IN_PLACE:
+                x, y, psi = geometry.end_pose(seg)
+                return x + left * math.cos(psi), y + left * math.sin(psi)
+            index += 1
+            s = 0.0
+
+
+def make_controller(params: SteeringParams, profile: RobotProfile) -> Controller:
+    """The controller ``params.controller`` names, with its limits and gains."""
+    limits = ControlLimits.from_robot(profile, 1.0 / params.rate_hz, params.reverse_speed_mps)
+    law = LinearLaw(limits, params.linear_length_m, params.following_gain, params.spin_gain,
+                    params.max_heading_correction_rad)
+    if params.controller == "linear":
+        return law
+    if params.controller == "pure_pursuit":
+        return PurePursuit(limits, params.following_gain)
+
+    weights = MpcWeights(params.weight_following, params.weight_lateral,
+                         params.weight_heading, params.weight_terminal_factor,
+                         params.weight_speed, params.weight_spin, params.weight_speed_rate,
+                         params.weight_spin_rate)
+    return MpcController(limits, params.horizon_steps, params.horizon_dt_s,
+                         params.actuator_lag_s, weights, params.time_budget_ms / 1e3,
+                         params.max_iterations, law)
+
+
+class Steering(Node):
+    """The steering node at ``rate_hz``; publishes ``cmd_vel`` and ``steering/status``."""
+
+    def __init__(self, params: SteeringParams, profile: RobotProfile, *,
+                 pose_topic: str = "pose_actual", state_topic: str = "crawler_des_state",
+                 speed_topic: str = "speed_nominal", path_topic: str = "path_list",
+                 cmd_topic: str = "cmd_vel", status_topic: str = "steering/status",
+                 name: str = "steering", controller: Controller | None = None,
+                 profile_fraction: float = 0.9):
+        super().__init__(name, params.rate_hz)
+        self.params = params
+        self.profile = profile
+        self.pose_in = self.subscribe(pose_topic, depth=4)
+        self.state_in = self.subscribe(state_topic)
+        self.speed_in = self.subscribe(speed_topic)
+        self.path_in = self.subscribe(path_topic, depth=4)
+        self.cmd_out = self.advertise(cmd_topic)
+        self.status_out = self.advertise(status_topic)
+        self.controller = controller or make_controller(params, profile)
+        self.limits = ControlLimits.from_robot(profile, 1.0 / params.rate_hz,
+                                               params.reverse_speed_mps)
+        # the braking curve the speed profiler follows (its ``authority_fraction``)
+        self.preview_limits = Limits.from_robot(profile).scaled(profile_fraction)
+        self.reference: PathReference | None = None
+        self.path_id = -1
+        self.pose: PoseEstimate | None = None
+        self.last = (0.0, 0.0)
+        self.last_command: Command | None = None
+        self.rejected = {"pose": 0, "path": 0, "empty_path": 0}
+        self.stale_stops = 0
+        self._steps = 0
+        self.watchdog = Watchdog()
+        self.watchdog.watch("speed", self.speed_in, params.input_timeout_s)
+        self.watchdog.watch("state", self.state_in, params.input_timeout_s)
+
+    def step(self, now: float) -> None:
+        for message in self.path_in.take():
+            self._new_path(message)
+        for pose in self.pose_in.take():
+            if pose.is_finite:
+                self.pose = pose
+            else:
+                self.rejected["pose"] += 1
+        state: CrawlerState | None = self.state_in.latest()
+        if self.reference is None or state is None or state.path_id != self.path_id:
+            return
+        fresh = self.pose is not None and now - self.pose.stamp <= self.params.pose_timeout_s
+        stale_input = self.watchdog.stale(now)
+        if not fresh or stale_input:
+            self.stale_stops += 1
+            speed, spin = saturate(0.0, 0.0, self.last, self.limits)
+            command = Command(speed, spin, "stale_pose" if not fresh
+                              else f"stale_{stale_input}")
+        else:
+            nominal: SpeedNominal | None = self.speed_in.latest()
+            v, a = (nominal.speed, nominal.accel) if nominal is not None else (0.0, 0.0)
+            if not (math.isfinite(v) and math.isfinite(a)):
+                v, a = 0.0, 0.0
+            ref = self.reference.build(state, v, a, self.params.horizon_steps,
+                                       self.params.horizon_dt_s, self.params.lookahead_m)
+            p = self.pose
+            command = self.controller.command(Pose(p.x, p.y, p.psi, p.speed, p.spin), ref,
+                                              self.last)
+        self.last = (command.speed, command.spin)
+        self.last_command = command
+        self.cmd_out.publish(VelocityCommand(now, command.speed, command.spin))
+        self._steps += 1
+        if self._steps % self.params.status_every == 0:
+            self._publish_status(now)
+
+    def _new_path(self, message: PathList) -> None:
+        segments, reason, _ = geometry.accept(message)
+        if segments is None:
+            self.rejected[reason] += 1
+            return
+        self.reference = PathReference(segments, self.preview_limits)
+        self.path_id = message.path_id
+        self.controller.reset()
+
+    @property
+    def fallbacks(self) -> dict[str, int]:
+        return dict(getattr(self.controller, "fallbacks", {}))
+
+    def _publish_status(self, now: float) -> None:
+        c = self.last_command
+        detail = f"{self.controller.name}: {c.source}, {c.solve_ms:.3f} ms" if c else ""
+        counters = tuple(sorted(self.rejected.items())) + tuple(
+            (f"fallback_{k}", v) for k, v in sorted(self.fallbacks.items())) + (
+            ("stale_stops", self.stale_stops),
+            ("solves", getattr(self.controller, "solves", 0)))
+        self.status_out.publish(Status(now, self.name, c.source if c else "idle", detail,
+                                       counters))

@@ -1,0 +1,64 @@
+"""``optctl map`` on the real GMapping-corrected CARMEN logs, and on broken logs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import cv2
+import pytest
+
+from optctl.app.commands import map_cmd
+from optctl.core.errors import FormatError
+
+
+def run_map(argv, capsys):
+    parser = argparse.ArgumentParser()
+    map_cmd.add_arguments(parser)
+    assert map_cmd.main(parser.parse_args(argv)) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("name", ["intel", "aces"])
+def test_endpoint_hit_ratio_on_real_logs(shared_data, tmp_path, capsys, name):
+    out = tmp_path / f"{name}.png"
+    log = shared_data / "carmen" / f"{name}-corrected.log.gz"
+    figures = run_map([str(log), "--out", str(out), "--json"], capsys)
+    print(name, {k: figures[k] for k in ("scans", "endpoint_hit_ratio", "scans_per_s")})
+    assert figures["endpoint_hit_ratio"] >= 0.95
+    assert figures["scans"] == {"intel": 910, "aces": 440}[name]
+    assert figures["endpoints_checked"] > 5000 and figures["scans_per_s"] > 0
+    image = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE)
+    assert image.shape[1] == figures["png_size"][0]
+    assert (image == 0).mean() > 0.005 and (image == 255).mean() > 0.1  # walls and free
+
+
+def test_freiburg_subset_and_live_defaults(shared_data):
+    log = shared_data / "carmen" / "freiburg-079-corrected.log.gz"
+    args = argparse.Namespace(max_range=None)
+    scans = list(map_cmd.carmen_scans(str(log), args, []))[:1500]
+    assert len(scans[0][0].ranges) == 360 and scans[0][0].range_max == pytest.approx(81.9)
+    survey, held, used, _ = map_cmd.build_map(scans, 0.05)
+    ratio, n = map_cmd.endpoint_hit_ratio(survey, held)
+    live, held, _, _ = map_cmd.build_map(scans, 0.05, log_odds_miss=-0.4)
+    live_ratio, _ = map_cmd.endpoint_hit_ratio(live, held)
+    print(f"freiburg-079, first 1500 scans: {ratio:.4f} survey, {live_ratio:.4f} with the live "
+          f"mapper's miss of -0.4 ({n} endpoints)")
+    assert used == 1350 and ratio >= 0.95 and live_ratio > 0.8
+
+
+def test_broken_logs(tmp_path, capsys):
+    good = "FLASER 3 1.0 1.0 1.0 0 0 0 0 0 0 1.0 h 1.0\n"
+    path = tmp_path / "broken.log"
+    path.write_text(good * 12 + "FLASER 3 1.0 1.0\n" + good * 3 + "FLASER 3 a b c 0 0 0 "
+                    "0 0 0 2.0 h 2.0\n")
+    figures = run_map([str(path), "--out", str(tmp_path / "b.png"), "--json"], capsys)
+    assert figures["scans"] == 15
+    assert "1 truncated" in figures["problems"][0] and "line 13" in figures["problems"][0]
+    assert "line 17" in figures["problems"][0]
+    empty = tmp_path / "empty.log"
+    empty.write_text("ODOM 0 0 0 0 0 0 1.0 h 1.0\n")
+    parser = argparse.ArgumentParser()
+    map_cmd.add_arguments(parser)
+    with pytest.raises(FormatError, match="no laser scans"):
+        map_cmd.main(parser.parse_args([str(empty)]))

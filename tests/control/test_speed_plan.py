@@ -1,0 +1,92 @@
+"""Offline profile: closed-form trapezoids, toppra and 1 mm-grid cross-checks; ruckig."""
+
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks.bench_control import random_path
+from optctl.control.speed_plan import (
+    Limits,
+    braking_distance,
+    grid_time_s,
+    limit_violations,
+    plan,
+    ramp_plan,
+    toppra_time_s,
+)
+from optctl.control.speed_profiler import SpeedFollower
+from optctl.core.robot import RobotProfile
+from planning import segments as sg
+
+LIMITS = Limits.from_robot(RobotProfile())
+
+
+def trapezoid_time(length, v_max, a, d):
+    x_a, x_d = v_max ** 2 / (2 * a), v_max ** 2 / (2 * d)
+    if x_a + x_d > length:  # triangle
+        peak = math.sqrt(2 * length * a * d / (a + d))
+        return peak / a + peak / d
+    return v_max / a + v_max / d + (length - x_a - x_d) / v_max
+
+
+@pytest.mark.parametrize("length,v_max,a,d", [(5.0, 0.8, 0.5, 0.3), (0.3, 1.0, 0.4, 0.5),
+                                              (12.0, 1.0, 0.2, 0.5)])
+def test_straight_line_matches_closed_form_trapezoid(length, v_max, a, d):
+    seg = sg.line(0, 0, 0, length, sg.SegmentLimits(v_max, 1.0, a, d))
+    assert plan([seg], LIMITS).time_s() == pytest.approx(trapezoid_time(length, v_max, a, d),
+                                                         rel=1e-12)
+
+
+def test_arc_speed_is_capped_by_lateral_and_wheel_limits():
+    seg = sg.arc(0, 0, 0, 1.0, 20.0, sg.SegmentLimits(1.0, 5.0, 0.5, 0.5))
+    m = plan([seg], LIMITS).motions[0]
+    assert m.cap[0] == pytest.approx(math.sqrt(0.6))  # a_lat 0.6 on radius 1
+    assert m.cap_reason[0] == "lateral_accel"
+    assert float(m.speed_at(10.0)) == pytest.approx(math.sqrt(0.6))
+
+
+def test_random_paths_agree_with_grid_and_toppra():
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        path = random_path(rng, 12)
+        ours = plan(path, LIMITS).time_s()
+        assert ours / grid_time_s(path, LIMITS, 1e-3) == pytest.approx(1.0, abs=2e-4)
+        assert toppra_time_s(path, LIMITS) / ours == pytest.approx(1.0, abs=5e-3)
+
+
+def test_simple_ramp_breaks_curvature_limits_ours_does_not():
+    path = (sg.line(0, 0, 0, 3.0, sg.SegmentLimits(1.0, 1.2, 0.5, 0.5)),)
+    path += (sg.arc(*sg.end_pose(path[0]), 1.0, 3.0, sg.SegmentLimits(1.0, 1.2, 0.5, 0.5)),)
+    ramp = limit_violations(path, ramp_plan(path, LIMITS), LIMITS)
+    ours = limit_violations(path, plan(path, LIMITS), LIMITS)
+    assert ramp["lateral_accel_ratio"] > 1.5
+    assert max(ours.values()) <= 1.0 + 1e-9
+
+
+def test_ruckig_follower_stops_at_end_within_limits():
+    path = (sg.line(0, 0, 0, 4.0, sg.SegmentLimits(1.0, 1.2, 0.5, 0.5)),)
+    f = SpeedFollower(LIMITS, 0.02)
+    f.set_path(path)
+    position, speeds, accels = 0.0, [], []
+    for _ in range(1000):
+        v, a = f.step(0, position)
+        position += v * 0.02
+        speeds.append(v)
+        accels.append(a)
+    assert position == pytest.approx(4.0, abs=2e-3) and speeds[-1] == 0.0
+    assert max(speeds) <= 1.0 + 1e-9
+    assert max(np.abs(np.diff(accels)) / 0.02) <= LIMITS.max_jerk_mps3 * 1.01
+
+
+def test_braking_distance_bounds_a_jerk_limited_stop():
+    f = SpeedFollower(LIMITS, 0.01)
+    f.set_path((sg.line(0, 0, 0, 100.0, sg.SegmentLimits(1.0, 1.2, 0.5, 0.5)),))
+    f.speed, f.accel = 1.0, 0.3
+    bound = braking_distance(1.0, 0.3, 0.5, 2.0)
+    position = 0.0
+    while f.speed > 0 or position == 0.0:
+        v, _ = f.step(0, position, stop_at=0.0)  # "stop now"
+        position = f.position
+    assert position <= bound
+    assert position >= 0.8 * bound

@@ -1,0 +1,129 @@
+"""MPC steering: analytic cases, cvxpy agreement, fallbacks, bad input, closed loop."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from benchmarks.bench_control import ClosedLoop, cvxpy_step_ms, obstacle_trial, tracking_paths
+from optctl.app.registry import Config
+from optctl.control.control_laws import ControlLimits, LinearLaw, Pose, PurePursuit, Reference
+from optctl.control.mpc import MpcController
+from optctl.control.steering import Steering, SteeringParams
+from optctl.core.bus import Bus
+from optctl.core.messages import CrawlerState, PathList, PoseEstimate, SegType, SpeedNominal
+from optctl.core.robot import RobotProfile
+from planning import segments as sg
+
+ROBOT = RobotProfile()
+LIMITS = ControlLimits.from_robot(ROBOT, 0.02, 0.3)
+
+
+@pytest.fixture(scope="module")
+def mpc():
+    return MpcController(LIMITS, time_budget_s=1.0)
+
+
+def straight(v=0.8, n=20):
+    return Reference(0.0, 0.0, 0.0, np.full(n, v), np.zeros(n))
+
+
+def test_on_the_reference_the_mpc_commands_the_reference(mpc):
+    mpc.reset()
+    mpc.speed_est, mpc.spin_est = 0.8, 0.0
+    out = mpc.command(Pose(0.0, 0.0, 0.0), straight(), (0.8, 0.0))
+    assert out.source == "mpc"
+    assert (out.speed, out.spin) == (pytest.approx(0.8, abs=2e-3), pytest.approx(0.0, abs=2e-3))
+
+
+def test_steady_arc_needs_spin_kappa_v(mpc):
+    mpc.reset()
+    v, kappa = 0.6, 0.5
+    mpc.speed_est, mpc.spin_est = v, kappa * v
+    ref = Reference(0.0, 0.0, 0.0, np.full(20, v), np.full(20, kappa * v))
+    out = mpc.command(Pose(0.0, 0.0, 0.0), ref, (v, kappa * v))
+    assert out.spin == pytest.approx(kappa * v, abs=3e-3)
+
+
+def test_left_of_path_turns_right_and_agrees_with_cvxpy(mpc):
+    mpc.reset()
+    mpc.speed_est, mpc.spin_est = 0.8, 0.0
+    out = mpc.command(Pose(0.0, 0.1, 0.0), straight(), (0.8, 0.0))
+    assert out.spin < 0
+    _, diff = cvxpy_step_ms(mpc)
+    assert diff < 0.02
+
+
+def test_forced_solver_failure_falls_back_and_is_counted():
+    m = MpcController(LIMITS, time_budget_s=1.0)
+
+    class Broken:
+        status_val = m._osqp_status.OSQP_PRIMAL_INFEASIBLE
+
+    original = m.solver.solve
+    m.solver.solve = lambda **_: type("R", (), {"info": Broken, "x": None, "y": None})()
+    out = m.command(Pose(0.0, 0.1, 0.0), straight(), (0.8, 0.0))
+    assert out.source == "fallback:infeasible" and m.fallbacks["infeasible"] == 1
+    m.solver.solve = original
+    m.time_budget_s = 1e-9
+    out = m.command(Pose(0.0, 0.1, 0.0), straight(), (0.8, 0.0))
+    assert out.source == "fallback:over_budget" and m.fallbacks["over_budget"] == 1
+
+
+@pytest.mark.parametrize("controller", ["mpc", "linear", "pure_pursuit"])
+def test_desired_state_far_away_saturates_safely(controller, mpc):
+    law = {"mpc": mpc, "linear": LinearLaw(LIMITS), "pure_pursuit": PurePursuit(LIMITS)}
+    c = law[controller]
+    c.reset()
+    ref = Reference(30.0, -40.0, 2.5, np.full(20, 1.0), np.zeros(20), carrot=(31.0, -40.0))
+    last = (0.5, 0.0)
+    out = c.command(Pose(0.0, 0.0, -1.0), ref, last)
+    assert abs(out.speed - last[0]) <= ROBOT.max_accel_mps2 * 0.02 + 1e-9
+    assert abs(out.spin - last[1]) <= ROBOT.max_spin_accel_radps2 * 0.02 + 1e-9
+    assert abs(out.speed) + abs(out.spin) * ROBOT.track_width_m / 2 \
+        <= ROBOT.max_wheel_speed_mps + 1e-9
+
+
+def test_node_skips_nan_pose_and_stops_when_pose_is_stale():
+    bus = Bus()
+    node = Steering(SteeringParams(controller="linear"), ROBOT).bind(bus)
+    cmds = []
+    bus.on("cmd_vel", cmds.append)
+    seg = sg.line(0, 0, 0, 5.0, sg.SegmentLimits(1, 1, 0.5, 0.5))
+    bus.publish("path_list", PathList(0.0, 1, ()))
+    bus.publish("path_list", PathList(0.0, 1, (seg,)))
+    bus.publish("crawler_des_state", CrawlerState(0.0, 1, 0, 0.0, 0, 0, 0, 0,
+                                                  SegType.LINE, 0.5))
+    bus.publish("speed_nominal", SpeedNominal(0.0, 1, 0.5))
+    bus.publish("pose_actual", PoseEstimate(0.0, 0.0, 0.05, 0.0))
+    node.step(0.0)
+    bus.publish("pose_actual", PoseEstimate(0.02, math.nan, 0.0, 0.0))
+    node.step(0.02)
+    assert node.rejected == {"pose": 1, "path": 0, "empty_path": 1}
+    assert cmds[-1].spin < 0  # still steering from the last good pose
+    for k in range(2, 40):
+        node.step(0.02 * k)
+    assert node.stale_stops > 0 and cmds[-1].speed == 0.0
+
+
+def test_closed_loop_mpc_beats_baselines_within_limits():
+    # a generous time budget: a loaded test machine must not turn MPC steps into fallbacks
+    config = Config(steering=replace(SteeringParams(), time_budget_ms=1000.0))
+    _, path = tracking_paths(ROBOT)[1]
+    results = {c: ClosedLoop(path, c, 0, config).run()
+               for c in ("mpc", "linear", "pure_pursuit")}
+    rms = {c: float(np.sqrt(np.mean(r.lateral_m ** 2))) for c, r in results.items()}
+    mpc_run = results["mpc"]
+    assert mpc_run.lateral_m.max() <= 0.05
+    assert mpc_run.final_position_m <= 0.03 and mpc_run.final_heading_rad <= 0.02
+    assert rms["mpc"] <= 0.5 * min(rms["linear"], rms["pure_pursuit"])
+    assert max(mpc_run.limit_ratios.values()) <= 1.01
+    assert sum(mpc_run.fallbacks.values()) == 0
+
+
+def test_obstacle_on_path_stops_without_contact_and_resumes():
+    config = Config()
+    for seed in range(3):
+        trial = obstacle_trial(seed, config=config)
+        assert trial.stopped_before and not trial.contact and trial.resumed

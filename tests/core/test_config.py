@@ -1,0 +1,88 @@
+"""Configuration: every bad value is reported with key, file and line; exit status 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from optctl.app.cli import main
+from optctl.app.registry import Config, load_config
+from optctl.core.config import ConfigError, dump, load_text
+
+BAD = [
+    ("robot:\n  max_speed_mps: -1\n", "robot.max_speed_mps", 2, "must be > 0"),
+    ("robot:\n  wheel_count: 4\n", "robot.wheel_count", 2, "unknown key"),
+    ("sim:\n  lidar:\n    beams: many\n", "sim.lidar.beams", 3, "expected an integer"),
+    ("steering:\n  controller: lqr\n", "steering.controller", 2, "must be one of"),
+    ("lidar_mapper:\n  grid:\n    resolution_m: 50\n", "lidar_mapper.grid.resolution_m", 3,
+     "must be <= 5"),
+    ("robot:\n  max_speed_mps: .nan\n", "robot.max_speed_mps", 2, "finite"),
+    ("planner: [1, 2]\n", "planner", 1, "expected a mapping"),
+    ("robot:\n  footprint: [[0, 0], [1, 0]]\n", "robot", 2, "at least 3 corners"),
+    ("robot:\n  max_speed_mps: 2.0\n  max_wheel_speed_mps: 1.0\n", "robot", 2,
+     "max_wheel_speed_mps"),
+    ("crawler:\n  rate_hz: 50\n  rate_hz: 60\n", "crawler.rate_hz", 3, "given twice"),
+    ("robot: {\n", "<yaml>", 2, "not valid YAML"),
+]
+
+
+@pytest.mark.parametrize("text,key,line,words", BAD)
+def test_bad_values_name_key_file_and_line(text, key, line, words):
+    with pytest.raises(ConfigError) as caught:
+        load_text(text, Config, "robot.yaml", base=Config())
+    error = caught.value
+    assert error.key == key
+    assert error.line == line
+    assert words in str(error)
+    assert "robot.yaml" in str(error)
+
+
+def test_defaults_round_trip_through_yaml():
+    config = Config()
+    assert load_text(dump(config), Config, "defaults.yaml", base=Config()) == config
+
+
+def test_partial_file_overrides_only_its_keys(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("robot:\n  max_speed_mps: 0.7\nsim:\n  lidar:\n    beams: 361\n")
+    config = load_config(path)
+    assert config.robot.max_speed_mps == 0.7
+    assert config.sim.lidar.beams == 361
+    assert config.robot.track_width_m == Config().robot.track_width_m
+    assert config.sim.lidar.rate_hz == 75.0
+
+
+def test_shipped_defaults_follow_design():
+    """DESIGN.md §7: 0.565 m track, SICK LMS291 (181 beams, 180°, 75 Hz, 80 m), 0.05 m grid."""
+    config = Config()
+    assert config.robot.track_width_m == 0.565
+    assert (config.sim.lidar.beams, config.sim.lidar.rate_hz, config.sim.lidar.range_max_m) \
+        == (181, 75.0, 80.0)
+    assert config.lidar_mapper.grid.resolution_m == 0.05
+    assert config.robot.inscribed_radius_m == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize("text,key,line,words", BAD[:4])
+def test_cli_exits_2_with_one_line_naming_the_key(tmp_path, capsys, text, key, line, words):
+    path = tmp_path / "robot.yaml"
+    path.write_text(text)
+    assert main(["run", "--config", str(path), "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert key in err and f"line {line}" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_missing_config_file_is_a_user_error(tmp_path, capsys):
+    assert main(["config", str(tmp_path / "absent.yaml")]) == 2
+    assert "file not found" in capsys.readouterr().err
+
+
+def test_console_script_prints_no_traceback(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("goal_publisher:\n  tolerance_m: -3\n")
+    done = subprocess.run([sys.executable, "-m", "optctl", "run", "--config", str(path)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert "goal_publisher.tolerance_m" in done.stderr and "Traceback" not in done.stderr

@@ -1,0 +1,207 @@
+"""Simulated LIDAR, sonar, GPS and odometry against known geometry and statistics."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from optctl.app.registry import Config
+from optctl.core.bus import Bus
+from optctl.core.executors import SimExecutor
+from optctl.core.geodesy import enu_to_geodetic, geodetic_to_ecef, geodetic_to_enu
+from optctl.core.messages import VelocityCommand
+from optctl.core.robot import RobotProfile
+from robot_io.sim.params import SimGpsParams, SimLidarParams, SimSonarParams
+from robot_io.sim.robot import DiffDriveModel
+from robot_io.sim.sensors import SimGps, SimLidar, SimOdometry, SimSonar
+from robot_io.sim.simulation import build_simulation
+from robot_io.sim.world import load_world
+
+PROFILE = RobotProfile()
+
+
+def _capture(node):
+    bus = Bus()
+    node.bind(bus)
+    out = []
+    bus.on(next(iter(node.outputs)), out.append)
+    return out
+
+
+def _corridor_ranges(ox, oy, angles):
+    """Distances to the corridor's inner faces y = 0, y = 2, x = 0, x = 20 (exact)."""
+    dx, dy = np.cos(angles), np.sin(angles)
+    with np.errstate(divide="ignore"):
+        ty = np.where(dy > 0, (2 - oy) / dy, np.where(dy < 0, -oy / dy, np.inf))
+        tx = np.where(dx > 0, (20 - ox) / dx, np.where(dx < 0, -ox / dx, np.inf))
+    return np.minimum(tx, ty)
+
+
+def test_lidar_ranges_match_walls_within_noise():
+    world = load_world("corridor")
+    sigma = 0.01
+    model = DiffDriveModel(PROFILE)
+    model.reset(5.0, 1.0, 0.2)
+    lidar = SimLidar(SimLidarParams(range_noise_m=sigma), PROFILE, world, model,
+                     np.random.default_rng(0))
+    scans = _capture(lidar)
+    for k in range(20):
+        lidar.step(k / 75)
+    scan = scans[-1]
+    assert len(scan.ranges) == 181
+    assert scan.angle_max - scan.angle_min == pytest.approx(math.pi)
+    mount = PROFILE.lidar_mount
+    ox = 5.0 + mount.x * math.cos(0.2)
+    oy = 1.0 + mount.x * math.sin(0.2)
+    expected = _corridor_ranges(ox, oy, scan.angles() + 0.2)
+    errors = np.stack([s.ranges for s in scans]) - expected
+    assert np.abs(errors).max() < 4 * sigma + 1e-6  # float32 ranges
+    assert errors.std() == pytest.approx(sigma, rel=0.1)
+    assert abs(errors.mean()) < 0.1 * sigma
+
+
+def test_lidar_no_return_beyond_max_range():
+    world = load_world("corridor")
+    model = DiffDriveModel(PROFILE)
+    model.reset(1.0, 1.0, 0.0)
+    lidar = SimLidar(SimLidarParams(range_max_m=10.0), PROFILE, world, model,
+                     np.random.default_rng(0))
+    scans = _capture(lidar)
+    lidar.step(0.0)
+    scan = scans[0]
+    assert math.isinf(scan.ranges[90])  # the far end wall is 18.55 m away
+    assert scan.valid().sum() == 181 - np.isinf(scan.ranges).sum()
+
+
+def test_sonar_reads_nearest_echo_in_its_cone():
+    world = load_world("corridor")
+    params = SimSonarParams(range_noise_m=0.0)
+    model = DiffDriveModel(PROFILE)
+    model.reset(5.0, 1.0, 0.0)
+    sonar = SimSonar(params, PROFILE, world, model, np.random.default_rng(0))
+    pings = _capture(sonar)
+    sonar.step(0.0)
+    ranges = pings[0].ranges
+    assert len(ranges) == len(PROFILE.sonar_mounts) == 8
+    assert ranges[0] == pytest.approx(params.range_max_m)  # end wall 14.7 m away: no echo
+    assert ranges[2] == pytest.approx(0.7, abs=1e-6)  # looking at the wall y = 2
+    # the 45-degree sonar: the cone's edge nearest to the wall's normal is the nearest echo
+    mount = PROFILE.sonar_mounts[1]
+    gap = 2.0 - (1.0 + mount.y)
+    assert ranges[1] == pytest.approx(gap / math.sin(mount.yaw + params.beam_width_rad / 2),
+                                      abs=1e-6)
+
+
+def _gps(**overrides):
+    params = SimGpsParams(**overrides)
+    model = DiffDriveModel(PROFILE)
+    model.reset(10.0, -20.0, 0.0)
+    gps = SimGps(params, PROFILE, model, np.random.default_rng(5))
+    fixes = _capture(gps)
+    for k in range(4000):
+        gps.step(float(k))
+    fixes = list(fixes)
+    e, n, _ = geodetic_to_enu(np.array([f.latitude_deg for f in fixes]),
+                              np.array([f.longitude_deg for f in fixes]),
+                              params.datum_latitude_deg, params.datum_longitude_deg,
+                              np.array([f.altitude_m for f in fixes]))
+    return gps, fixes, np.stack([e - 10.0, n + 20.0], axis=1)
+
+
+def test_gps_white_noise_statistics():
+    _, fixes, err = _gps(noise_m=1.0, bias_m=0.0)
+    assert len(fixes) == 4000
+    assert err.std(axis=0) == pytest.approx([1.0, 1.0], rel=0.05)
+    assert np.abs(err.mean(axis=0)).max() < 0.06
+    lag1 = np.corrcoef(err[:-1, 0], err[1:, 0])[0, 1]
+    assert abs(lag1) < 0.06
+
+
+def test_gps_bias_is_gauss_markov():
+    tau = 2.0
+    _, _, err = _gps(noise_m=0.0, bias_m=0.5, bias_time_constant_s=tau)
+    assert err.std(axis=0) == pytest.approx([0.5, 0.5], rel=0.1)
+    lag1 = np.corrcoef(err[:-1, 0], err[1:, 0])[0, 1]
+    assert lag1 == pytest.approx(math.exp(-1.0 / tau), abs=0.04)
+
+
+def test_gps_dropouts():
+    p, duration = 0.1, 3.0
+    gps, fixes, _ = _gps(dropout_probability=p, dropout_duration_s=duration)
+    # each outage swallows the fix that started it and the next two (at 1 Hz)
+    expected = (1 - p) / ((1 - p) + 3 * p)
+    assert len(fixes) / 4000 == pytest.approx(expected, abs=0.03)
+    assert gps.dropouts > 0
+
+
+def test_lat_lon_round_trip_and_scale():
+    lat0, lon0 = 41.5045, -81.6087
+    e = np.array([0.0, 12.3, -850.0, 25000.0])
+    n = np.array([0.0, -4.5, 1200.0, -18000.0])
+    lat, lon, alt = enu_to_geodetic(e, n, lat0, lon0, up_m=1.5)
+    e2, n2, u2 = geodetic_to_enu(lat, lon, lat0, lon0, alt)
+    assert np.abs(e2 - e).max() < 1e-6 and np.abs(n2 - n).max() < 1e-6
+    assert np.abs(u2 - 1.5).max() < 1e-6
+    # 100 m east at the datum is 100 m along the parallel (prime-vertical radius)
+    x, y, _ = geodetic_to_ecef(lat0, lon0)
+    parallel_radius = math.hypot(x, y)
+    lat1, lon1, _ = enu_to_geodetic(100.0, 0.0, lat0, lon0)
+    assert math.radians(lon1 - lon0) * parallel_radius == pytest.approx(100.0, abs=1e-3)
+
+
+def test_odometry_reports_wheel_travel_and_gyro_bias():
+    config = Config()
+    odo = dataclasses.replace(config.sim.odometry, wheel_noise=0.0, gyro_noise_radps=0.0,
+                              gyro_bias_radps=0.01)
+    model = DiffDriveModel(PROFILE, lag_s=0.0)
+    node = SimOdometry(odo, PROFILE, model, np.random.default_rng(0))
+    out = _capture(node)
+    for k in range(100):
+        model.step(0.02, 0.4, 0.2)
+        node.step((k + 1) * 0.02)
+    last = out[-1]
+    assert last.left_distance_m == pytest.approx(model.state.left_distance_m, abs=1e-12)
+    assert last.right_distance_m == pytest.approx(model.state.right_distance_m, abs=1e-12)
+    assert last.gyro_z == pytest.approx(model.state.spin + 0.01, abs=1e-12)
+
+
+def _scan_log(seed):
+    sim = build_simulation(load_world("igvc"), Config().robot, Config().sim, seed=seed)
+    executor = SimExecutor(sim.nodes)
+    log = []
+    executor.bus.on("scan", log.append)
+    for k in range(20):
+        executor.bus.publish("cmd_vel", VelocityCommand(executor.now, 0.7, 0.2 * (k % 3 - 1)))
+        executor.run_for(0.1)
+    return np.stack([s.ranges for s in log]), sim.ground_truth()
+
+
+def test_same_seed_gives_identical_scans():
+    a, truth_a = _scan_log(11)
+    b, truth_b = _scan_log(11)
+    c, _ = _scan_log(12)
+    assert a.shape == (150, 181)
+    assert np.array_equal(a, b) and truth_a == truth_b
+    assert not np.array_equal(a, c)
+
+
+def test_sonar_echo_from_barrel_off_axis_inside_the_cone():
+    from robot_io.sim.world import world_from_text
+
+    # a barrel 0.17 rad off the front sonar's axis, nearer than the wall straight ahead
+    world = world_from_text("""
+walls: [{start: [4.0, -3.0], end: [4.0, 3.0], thickness_m: 0.0}]
+circles: [{x: 2.0, y: 0.3, radius_m: 0.2}]
+""")
+    params = SimSonarParams(range_noise_m=0.0, rays_per_cone=41)
+    model = DiffDriveModel(PROFILE)
+    sonar = SimSonar(params, PROFILE, world, model, np.random.default_rng(0))
+    front = PROFILE.sonar_mounts[0]  # at (0.3, 0) looking along +x
+    nearest = math.hypot(2.0 - front.x, 0.3) - 0.2  # to the barrel's nearest point
+    assert math.atan2(0.3, 2.0 - front.x) < params.beam_width_rad / 2
+    reading = sonar.measure(0.0)[0]
+    assert nearest <= reading < nearest + 0.01  # the cone's rays sample the barrel finely
+    assert reading < 4.0 - front.x
