@@ -123,10 +123,9 @@ class ClosedLoop:
         self.profiler = SpeedProfiler(config.speed_profiler, self.robot,
                                       cspace_topics=(MAP_TOPIC,)).bind(self.bus)
         self.steering = Steering(replace(config.steering, controller=controller),
-                                 self.robot, profile_fraction=config.speed_profiler
-                                 .authority_fraction).bind(self.bus)
+                                 self.robot).bind(self.bus)
         self.rng = np.random.default_rng(seed)
-        self.model = DiffDriveModel(self.robot, lag_s=0.1, wheel_noise=wheel_noise,
+        self.model = DiffDriveModel(self.robot, wheel_noise=wheel_noise,
                                     rng=np.random.default_rng(seed + 1000))
         self.segments = tuple(segments)
         x, y, psi = geometry.start_pose(self.segments[0])

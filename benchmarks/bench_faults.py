@@ -149,7 +149,7 @@ def popup_rows(results: list[dict], config) -> list[dict]:
     from optctl.control.speed_plan import Limits, braking_distance
 
     sp = config.speed_profiler
-    limits = Limits.from_robot(config.robot).scaled(sp.authority_fraction)
+    limits = Limits.planned(config.robot)
     rows = []
     for r in results:
         for e in r["events"]:

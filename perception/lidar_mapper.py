@@ -22,10 +22,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from optctl.core.config import param
+from optctl.core.geometry import sensor_pose
 from optctl.core.messages import LaserScan
 from optctl.core.robot import RobotProfile
 from perception.grid import GridParams, LogOddsModel
-from perception.mapper_base import GridMapperNode, build_grid, sensor_pose
+from perception.mapper_base import GridMapperNode, build_grid
 
 
 @dataclass(frozen=True)
@@ -113,6 +114,8 @@ class LidarMapper:
 
 class LidarMapperNode(GridMapperNode):
     """Seed node "LIDAR mapper": integrates every scan, publishes the C-space."""
+
+    reading_type = LaserScan
 
     def __init__(self, params: LidarMapperParams, robot: RobotProfile, *,
                  scan_topic: str = "scan", pose_topic: str = "pose_actual",

@@ -72,12 +72,6 @@ class PoseBuffer:
         return None
 
 
-def sensor_pose(x: float, y: float, psi: float, mount) -> tuple[float, float, float]:
-    """World pose of a sensor mounted at ``mount`` (MountPose) on the robot at (x, y, psi)."""
-    c, s = math.cos(psi), math.sin(psi)
-    return x + c * mount.x - s * mount.y, y + s * mount.x + c * mount.y, psi + mount.yaw
-
-
 def build_grid(grid: GridParams, model: LogOddsModel, robot: RobotProfile,
                center: tuple[float, float] = (0.0, 0.0)):
     """A log-odds grid and its incremental C-space for one mapper."""
@@ -92,15 +86,18 @@ class GridMapperNode(Node):
     """Base of the mapper nodes: subclasses set ``self.grid``/``self.cspace`` and implement
     ``integrate(reading, pose) -> str | None`` (the rejection reason, None when used)."""
 
+    #: the message type of the readings (subclasses: LaserScan, SonarPings, Image)
+    reading_type: type = object
+
     def __init__(self, name: str, grid_params: GridParams, decay_per_s: float,
                  reading_topic: str, reading_depth: int, pose_topic: str, map_topic: str):
         super().__init__(name, rate_hz=None)
         self.grid_params = grid_params
         self.decay_per_s = decay_per_s
-        self.readings_in = self.subscribe(reading_topic, depth=reading_depth)
-        self.poses_in = self.subscribe(pose_topic, depth=100)
-        self.map_out = self.advertise(map_topic, latched=True)
-        self.updates_out = self.advertise(map_topic + "/updates")
+        self.readings_in = self.subscribe(reading_topic, self.reading_type, depth=reading_depth)
+        self.poses_in = self.subscribe(pose_topic, PoseEstimate, depth=100)
+        self.map_out = self.advertise(map_topic, CSpaceGrid, latched=True)
+        self.updates_out = self.advertise(map_topic + "/updates", CSpaceTile)
         self.source = map_topic.rsplit("/", 1)[-1]
         self.poses = PoseBuffer(grid_params.pose_max_age_s)
         self.pending: deque = deque()

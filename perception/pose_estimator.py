@@ -10,13 +10,13 @@ faster they turn (``wheel_spin_slip_fraction``: wheels slip and scrub on turns),
 turns the estimate with the gyro and is not learned as gyro bias. A gap in odometry is
 crossed by the wheels' cumulative travel over it (:meth:`PoseEKF.bridge`), not by the
 constant-velocity model. GPS fixes are converted from latitude/longitude
-to ENU about the datum (``robot_io.geodesy``; the datum is the configured one or else the
-first fix) and update the antenna's position (``RobotProfile.gps_mount``). A fix whose
-Mahalanobis distance exceeds ``gps_gate_chi2`` is rejected and counted; after
-``gate_reset_count`` rejections in a row the filter concludes that dead reckoning, not the
-GPS, has drifted, widens its position and heading covariance and takes the fix (which also
-recovers a wrong initial heading). Without GPS it is dead reckoning, its covariance growing
-as it should.
+to ENU about the datum (``optctl.core.geodesy``; the datum is the configured one, config
+section ``datum``, or else the first fix) and update the antenna's position
+(``RobotProfile.gps_mount``). A fix whose Mahalanobis distance exceeds ``gps_gate_chi2``
+is rejected and counted; after ``gate_reset_count`` rejections in a row the filter
+concludes that dead reckoning, not the GPS, has drifted, widens its position and heading
+covariance and takes the fix (which also recovers a wrong initial heading). Without GPS it
+is dead reckoning, its covariance growing as it should.
 """
 
 from __future__ import annotations
@@ -59,14 +59,13 @@ class PoseEstimatorParams:
                                     doc="process noise of speed (constant-velocity model)")
     spin_accel_sigma_radps3: float = param(2.0, lo=0.0, hi=100.0, open_lo=True,
                                            doc="process noise of spin, rad/s per sqrt(s)")
-    initial_x_m: float = param(0.0, lo=-1e7, hi=1e7)
+    initial_x_m: float = param(0.0, lo=-1e7, hi=1e7,
+                               doc="the filter's first pose; all three zero: the start the "
+                                   "run knows (a simulated world's), else the map origin")
     initial_y_m: float = param(0.0, lo=-1e7, hi=1e7)
     initial_psi_rad: float = param(0.0, lo=-2 * math.pi, hi=2 * math.pi)
     initial_position_sigma_m: float = param(0.1, lo=0.0, hi=1e4, open_lo=True)
     initial_psi_sigma_rad: float = param(0.05, lo=0.0, hi=10.0, open_lo=True)
-    datum_latitude_deg: float | None = param(None, lo=-90.0, hi=90.0,
-                                             doc="local ENU origin; None: the first fix")
-    datum_longitude_deg: float | None = param(None, lo=-180.0, hi=180.0)
     gate_reset_count: int = param(10, lo=1, hi=100000,
                                   doc="after this many gated fixes in a row, accept the "
                                       "next one (GPS was right, dead reckoning drifted)")
@@ -94,14 +93,17 @@ GAP_SPEED_FACTOR = 1.5
 class PoseEKF:
     """The filter without the bus; times are seconds on any one clock."""
 
-    def __init__(self, params: PoseEstimatorParams, robot: RobotProfile):
+    def __init__(self, params: PoseEstimatorParams, robot: RobotProfile,
+                 start: tuple[float, float, float] | None = None):
         self.params = params
         self.track_m = robot.track_width_m
         self.gps_lever = (robot.gps_mount.x, robot.gps_mount.y)
         self.t: float | None = None
         p = params
-        self.x = np.array([p.initial_x_m, p.initial_y_m, p.initial_psi_rad, 0.0, 0.0, 0.0,
-                           0.0, 0.0])
+        x0, y0, psi0 = p.initial_x_m, p.initial_y_m, p.initial_psi_rad
+        if start is not None and (x0, y0, psi0) == (0, 0, 0):  # no initial pose configured
+            x0, y0, psi0 = start
+        self.x = np.array([x0, y0, psi0, 0.0, 0.0, 0.0, 0.0, 0.0])
         self.P = np.diag([p.initial_position_sigma_m ** 2, p.initial_position_sigma_m ** 2,
                           p.initial_psi_sigma_rad ** 2, 0.1 ** 2, 0.1 ** 2, 0.01 ** 2,
                           p.gps_bias_sigma_m ** 2, p.gps_bias_sigma_m ** 2])
@@ -322,18 +324,20 @@ class PoseEstimatorNode(Node):
     """Seed node "PSO": fuses the cRIO's wheel odometry and gyro with GPS fixes."""
 
     def __init__(self, params: PoseEstimatorParams, robot: RobotProfile, *,
+                 datum: tuple[float, float] | None = None,
+                 start: tuple[float, float, float] | None = None,
                  odom_topic: str = "odom_raw", gps_topic: str = "gps/fix",
                  pose_topic: str = "pose_actual", name: str = "pose_estimator"):
+        """``datum``: the map frame's (latitude, longitude), None: the first fix; ``start``:
+        the pose the robot is known to start at, used unless ``params`` give one."""
         super().__init__(name, rate_hz=params.rate_hz)
         self.params = params
-        self.ekf = PoseEKF(params, robot)
+        self.ekf = PoseEKF(params, robot, start)
         self.wheel_limit_mps = robot.max_wheel_speed_mps
-        self.odom_in = self.subscribe(odom_topic, depth=200)
-        self.gps_in = self.subscribe(gps_topic, depth=20)
-        self.pose_out = self.advertise(pose_topic)
-        self.datum: tuple[float, float] | None = None
-        if params.datum_latitude_deg is not None and params.datum_longitude_deg is not None:
-            self.datum = (params.datum_latitude_deg, params.datum_longitude_deg)
+        self.odom_in = self.subscribe(odom_topic, RawOdometry, depth=200)
+        self.gps_in = self.subscribe(gps_topic, GpsFix, depth=20)
+        self.pose_out = self.advertise(pose_topic, PoseEstimate)
+        self.datum: tuple[float, float] | None = None if datum is None else tuple(datum)
         self._last_odom: RawOdometry | None = None
 
     @property

@@ -20,10 +20,11 @@ import numpy as np
 from numba import njit
 
 from optctl.core.config import param
+from optctl.core.geometry import sensor_pose
 from optctl.core.messages import SonarPings
 from optctl.core.robot import RobotProfile
 from perception.grid import GridParams, LogOddsModel
-from perception.mapper_base import GridMapperNode, build_grid, sensor_pose
+from perception.mapper_base import GridMapperNode, build_grid
 
 
 @dataclass(frozen=True)
@@ -132,6 +133,8 @@ class SonarMapper:
 
 class SonarMapperNode(GridMapperNode):
     """Seed node "sonar mapper"."""
+
+    reading_type = SonarPings
 
     def __init__(self, params: SonarMapperParams, robot: RobotProfile, *,
                  sonar_topic: str = "sonar_pings", pose_topic: str = "pose_actual",

@@ -8,15 +8,22 @@ disk of radius r (less half a cell, for the maps' rounding) is lethal — the tr
 to within a cell, with gaps too narrow for the robot's width left filled (conservative).
 The polygon's points are tested against those, evaluated lazily under the samples only, so
 a check costs in proportion to the path, not the map.
+
+:class:`FootprintPolicy` is the one place that decides whether the body fits: the lethal
+threshold, what unknown cells cost, the padding and the escape rule (a robot already inside
+its padding may leave, not get closer) are decided here for every consumer of the maps.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
+from optctl.core.config import param
 from optctl.core.messages import CSpaceGrid, PathSegment, SegType
 from perception.fusion import footprint_samples
 from planning import segments as sg
@@ -40,40 +47,41 @@ def padded(polygon: Sequence[tuple[float, float]], pad_m: float) -> np.ndarray:
     return out
 
 
-class FootprintChecker:
-    """Footprint collision checks of poses and paths against C-space maps."""
+@dataclass(frozen=True)
+class FootprintPolicyParams:
+    """How the C-space maps are read by every footprint check (config section
+    ``footprint``); the padding itself is the robot's ``footprint_padding_m``."""
 
-    def __init__(self, footprint: Sequence[tuple[float, float]], inscribed_radius_m: float,
-                 lethal_cost: int = 100, unknown_is_free: bool = True,
-                 bare_footprint: Sequence[tuple[float, float]] | None = None,
-                 escape_m: float = 1.0):
-        self.footprint = np.asarray(footprint, dtype=float)
-        #: the body without padding, and how far a robot that starts inside the padding's
-        #: reach may drive on it alone (see :meth:`hits`)
-        self.bare = None if bare_footprint is None else FootprintChecker(
-            bare_footprint, inscribed_radius_m, lethal_cost, unknown_is_free)
-        self.escape_m = float(escape_m)
-        self.inscribed_radius_m = float(inscribed_radius_m)
-        self.circumscribed_radius_m = float(np.max(np.hypot(*self.footprint.T)))
-        self.lethal_cost = int(lethal_cost)
-        self.unknown_is_free = bool(unknown_is_free)
-        self._per_resolution: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        self._grid: tuple[CSpaceGrid, np.ndarray, np.ndarray] | None = None
+    lethal_cost: int = param(100, lo=1, hi=100,
+                             doc="C-space cost from which a cell is lethal: the robot's "
+                                 "centre may not enter it, its body may not touch the "
+                                 "obstacles behind it")
+    unknown_cost: int = param(0, lo=0, hi=100,
+                              doc="what an unknown cell costs: 0 free, lethal_cost or more "
+                                  "an obstacle, between a cost the planner avoids")
+    escape_m: float = param(1.0, lo=0.0, hi=100.0,
+                            doc="a robot whose padded footprint already touches may drive "
+                                "this far with the most padding that fits where it is (its "
+                                "bare body touching: if it gets clear within this and stays "
+                                "clear); beyond, the full padding applies again")
+    padding_steps: int = param(4, lo=1, hi=100,
+                               doc="padding levels of the escape rule, from "
+                                   "robot.footprint_padding_m down to the bare body")
 
-    @classmethod
-    def from_profile(cls, profile, lethal_cost: int = 100,
-                     unknown_is_free: bool = True) -> FootprintChecker:
-        """The profile's footprint grown by ``footprint_padding_m`` (what the pose estimate
-        may be off by); the maps' inflation to undo stays the unpadded inscribed radius."""
-        pad = profile.footprint_padding_m
-        return cls(padded(profile.footprint, pad), profile.inscribed_radius_m, lethal_cost,
-                   unknown_is_free, bare_footprint=profile.footprint if pad > 0 else None)
 
-    def _samples(self, res: float):
+class _Body:
+    """One polygon's sample points per map resolution, as the kernel takes them."""
+
+    def __init__(self, polygon: np.ndarray, inscribed_radius_m: float):
+        self.polygon = polygon
+        self.inscribed_radius_m = inscribed_radius_m
+        self._per_resolution: dict[float, tuple[np.ndarray, ...]] = {}
+
+    def samples(self, res: float) -> tuple[np.ndarray, ...]:
         """Perimeter at a cell (the obstacles are whole cells), its front (edges facing
         +x), the polygon at half a cell, and the disk of offsets that undoes the inflation."""
         if res not in self._per_resolution:
-            poly = self.footprint
+            poly = self.polygon
             ccw = np.sum(poly[:, 0] * np.roll(poly[:, 1], -1)
                          - np.roll(poly[:, 0], -1) * poly[:, 1]) > 0
             edges, front = [], []
@@ -86,10 +94,43 @@ class FootprintChecker:
                     front.append(pts)
             self._per_resolution[res] = (
                 np.concatenate(edges), np.concatenate(front) if front else np.zeros((0, 2)),
-                footprint_samples(self.footprint, res / 2),
+                footprint_samples(poly, res / 2),
                 disk_offsets(self.inscribed_radius_m / res - 0.5))
         return self._per_resolution[res]
 
+
+class FootprintPolicy:
+    """The one place that decides whether the body fits: footprint checks of poses and
+    paths against the fused C-space map, for the planner, the lattice, the speed profiler
+    and the collision guard alike.
+
+    It holds the lethal threshold and the cost of unknown cells (:class:`FootprintPolicyParams`),
+    the padded footprint (``robot.footprint_padding_m``: what the pose estimate may be off
+    by) with its ladder of ever less padding down to the bare body, and the escape rule
+    (:meth:`hits`): a robot already inside its padding may leave, but not get closer.
+    """
+
+    def __init__(self, profile, params: FootprintPolicyParams = FootprintPolicyParams()):
+        self.params = params
+        self.lethal_cost = int(params.lethal_cost)
+        self.unknown_cost = int(params.unknown_cost)
+        self.unknown_is_free = self.unknown_cost < self.lethal_cost
+        self.escape_m = float(params.escape_m)
+        self.inscribed_radius_m = float(profile.inscribed_radius_m)
+        pad = profile.footprint_padding_m
+        steps = params.padding_steps if pad > 0 else 0
+        #: the footprint padded by all, then ever less, down to the bare body
+        self.ladder = tuple(padded(profile.footprint, pad * k / steps) if steps else
+                            np.asarray(profile.footprint, dtype=float)
+                            for k in range(steps, -1, -1))
+        self._bodies = [_Body(p, self.inscribed_radius_m) for p in self.ladder]
+        self.footprint = self.ladder[0]  # as checked
+        self.bare = self.ladder[-1]
+        self.circumscribed_radius_m = float(np.max(np.hypot(*self.footprint.T)))
+        self._grid: tuple[CSpaceGrid, np.ndarray, np.ndarray] | None = None
+        self._obstacles: tuple[CSpaceGrid, np.ndarray] | None = None
+
+    # -- the maps as the policy reads them ------------------------------------------------
     def lethal(self, grid: CSpaceGrid) -> np.ndarray:
         """uint8 mask of the cells the robot's centre may not enter; cached per map."""
         if self._grid is None or self._grid[0] is not grid:
@@ -101,49 +142,104 @@ class FootprintChecker:
                           np.zeros(mask.shape, dtype=np.int8))
         return self._grid[1]
 
-    def hits(self, grid: CSpaceGrid, poses: np.ndarray, first_only: bool = False,
-             forward: np.ndarray | None = None, from_robot: bool = False) -> np.ndarray:
-        """Per pose (N, 3) of a continuous motion: does the footprint meet an obstacle?
+    def obstacles(self, grid: CSpaceGrid) -> np.ndarray:
+        """Boolean obstacles behind the map, the whole grid at once (the lethal cells whose
+        whole inflation disk is lethal, off the map counting as lethal): what :meth:`hits`
+        evaluates lazily under the footprint; cached per map."""
+        if self._obstacles is None or self._obstacles[0] is not grid:
+            disk = self._bodies[0].samples(grid.resolution_m)[3]
+            k = int(np.max(np.abs(disk))) if len(disk) else 0
+            kernel = np.zeros((2 * k + 1, 2 * k + 1), dtype=np.uint8)
+            kernel[disk[:, 0] + k, disk[:, 1] + k] = 1
+            self._obstacles = (grid, cv2.erode(self.lethal(grid), kernel,
+                                               borderType=cv2.BORDER_CONSTANT,
+                                               borderValue=1) > 0)
+        return self._obstacles[1]
+
+    def cost_weights(self, grid: CSpaceGrid, cost_weight: float) -> np.ndarray:
+        """Step-cost multipliers of the map's cells (float32, inf where the centre may not
+        go): 1 + cost_weight·cost/100 below the lethal cost, unknown at ``unknown_cost``."""
+        lut = np.full(256, np.inf, dtype=np.float32)
+        costs = np.arange(self.lethal_cost)
+        lut[costs] = 1.0 + cost_weight * costs / 100.0
+        lut[255] = lut[self.unknown_cost] if self.unknown_is_free else np.inf  # -1 as uint8
+        return lut[grid.cells.view(np.uint8)]
+
+    # -- checks ---------------------------------------------------------------------------
+    def body_hits(self, grid: CSpaceGrid, poses: np.ndarray, level: int = 0,
+                  first_only: bool = False, forward: np.ndarray | None = None) -> np.ndarray:
+        """Per pose (N, 3) of a continuous motion: does the footprint of ``level`` (0 the
+        padded one, -1 the bare body) meet an obstacle? No escape rule.
 
         The whole polygon is tested at the first pose, the perimeter at the others (an
         obstacle can only enter a moving footprint through its edge), so consecutive poses
         must be close (half a cell); ``forward[i]`` True says pose i follows from pose i-1
         by driving straight ahead, which needs only the front edges. With ``first_only``
         the scan stops at the first hit.
-
-        ``from_robot`` says the motion starts where the robot is. If the padded footprint
-        already touches there (a map update, or the estimate moved), the padding cannot be
-        kept: for the first ``escape_m`` of the motion only the bare body must fit, so the
-        robot can leave the tight spot instead of standing in it for ever.
         """
         poses = np.ascontiguousarray(np.atleast_2d(poses), dtype=np.float64)
         if len(poses) == 0:
             return np.zeros(0, dtype=bool)
         forward = (np.zeros(len(poses), dtype=bool) if forward is None
                    else np.ascontiguousarray(forward, bool))
-        out = self._kernel(grid, poses, forward, first_only)
-        if not (from_robot and out[0] and self.bare is not None):
+        perimeter, front, polygon, disk = self._bodies[level].samples(grid.resolution_m)
+        lethal = self.lethal(grid)  # one lethal mask and memo per map, whichever body
+        return footprint_hits(lethal, self._grid[2], grid.origin_x, grid.origin_y,
+                              grid.resolution_m, poses, forward, perimeter, front, polygon,
+                              disk, first_only)
+
+    def fitting_level(self, grid: CSpaceGrid, pose) -> int | None:
+        """The most padding of the ladder whose whole footprint fits at ``pose`` (0: the
+        full padding), or None when even the bare body touches."""
+        for level in range(len(self._bodies)):
+            if not self.body_hits(grid, np.asarray(pose, dtype=float)[None, :3], level)[0]:
+                return level
+        return None
+
+    def hits(self, grid: CSpaceGrid, poses: np.ndarray, first_only: bool = False,
+             forward: np.ndarray | None = None, from_robot: bool = False) -> np.ndarray:
+        """Per pose (N, 3) of a continuous motion: does the padded footprint meet an
+        obstacle? (See :meth:`body_hits` for the poses and ``forward``.)
+
+        ``from_robot`` says the motion starts where the robot is, and brings in the escape
+        rule where the padded footprint already touches there (a map update, or the
+        estimate moved): the padding cannot be kept, but the robot may not get closer. For
+        the first ``escape_m`` of the motion the footprint with the most padding that fits
+        at the start must fit; if even the bare body touches, the motion may go only if it
+        gets the bare body clear within ``escape_m`` and keeps it clear. Beyond
+        ``escape_m`` the full padding applies again.
+        """
+        poses = np.ascontiguousarray(np.atleast_2d(poses), dtype=np.float64)
+        forward = (np.zeros(len(poses), dtype=bool) if forward is None
+                   else np.ascontiguousarray(forward, bool))
+        out = self.body_hits(grid, poses, 0, first_only, forward)
+        if not (from_robot and len(out) and out[0] and len(self._bodies) > 1):
             return out
         travelled = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poses[:, :2],
                                                                        axis=0).T))])
         n = int(np.searchsorted(travelled, self.escape_m, side="right"))
+        level = self.fitting_level(grid, poses[0])
         out = np.zeros(len(poses), dtype=bool)
-        out[:n] = self._kernel(grid, poses[:n], forward[:n], first_only, body=self.bare)
+        if level is not None:
+            out[:n] = self.body_hits(grid, poses[:n], level, first_only, forward[:n])
+        else:  # touching: out of contact (the whole body) within escape_m, then clear
+            clear = next((i for i in range(1, n) if not self.body_hits(
+                grid, poses[i:i + 1], -1)[0]), None)
+            if clear is None:  # no way out: blocked where it is
+                out[:n] = True
+                return self._beyond(grid, poses, forward, n, out, first_only)
+            away = forward[clear:n].copy()
+            away[0] = False  # the whole body where the contact ends
+            out[clear:n] = self.body_hits(grid, poses[clear:n], -1, first_only, away)
+        return self._beyond(grid, poses, forward, n, out, first_only)
+
+    def _beyond(self, grid, poses, forward, n, out, first_only) -> np.ndarray:
+        """``out`` with poses ``n:`` (past the escape) tested with the full padding."""
         if n < len(poses) and not (first_only and out[:n].any()):
             rest = forward[n:].copy()
             rest[0] = False  # the whole polygon where the padding applies again
-            out[n:] = self._kernel(grid, poses[n:], rest, first_only)
+            out[n:] = self.body_hits(grid, poses[n:], 0, first_only, rest)
         return out
-
-    def _kernel(self, grid: CSpaceGrid, poses: np.ndarray, forward: np.ndarray,
-                first_only: bool, body: FootprintChecker | None = None) -> np.ndarray:
-        """The kernel with ``body``'s samples (default: this footprint) on this checker's
-        obstacles (one lethal mask and memo per map, whichever body is tested)."""
-        perimeter, front, polygon, disk = (body or self)._samples(grid.resolution_m)
-        lethal = self.lethal(grid)
-        return footprint_hits(lethal, self._grid[2], grid.origin_x, grid.origin_y,
-                              grid.resolution_m, poses, forward, perimeter, front, polygon,
-                              disk, first_only)
 
     def blocked_at(self, grid: CSpaceGrid, segments: Sequence[PathSegment],
                    first_only: bool = False, from_robot: bool = False

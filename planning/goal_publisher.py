@@ -37,11 +37,8 @@ class GoalPublisherParams:
     heading_tolerance_rad: float = param(0.1, lo=0.0, hi=math.pi, open_lo=True)
     goals: str = param("", doc="'x,y[,psi]' goals, '|' alternatives, ';' sub-goals, "
                                "'gps:lat,lon[,psi]' GPS goals")
-    goals_file: str = param("", doc="YAML file of goals (planning.goal_publisher)")
-    datum_latitude_deg: float | None = param(None, lo=-90.0, hi=90.0,
-                                             doc="map-frame datum for GPS goals; None: "
-                                                 "the first fix (as the pose estimator)")
-    datum_longitude_deg: float | None = param(None, lo=-180.0, hi=180.0)
+    goals_file: str = param("", doc="YAML file of goals (planning.goal_publisher); GPS "
+                                    "goals are converted about the config's datum")
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,18 +156,15 @@ class GoalPublisher(Node):
             mission = ()
             if params.goals_file:
                 mission, file_datum = load_goal_file(params.goals_file)
-                datum = datum or file_datum
+                datum = file_datum or datum
             if params.goals:
                 mission = mission + parse_goal_text(params.goals)
-        if datum is None and params.datum_latitude_deg is not None and \
-                params.datum_longitude_deg is not None:
-            datum = (params.datum_latitude_deg, params.datum_longitude_deg)
         self.mission: Mission = tuple(mission)
         self.datum = datum
-        self.pose_in = self.subscribe(pose_topic, 1)
-        self.gps_in = self.subscribe(gps_topic, 1)
-        self.goal_out = self.advertise(goal_topic, latched=True)
-        self.status_out = self.advertise(status_topic, latched=True)
+        self.pose_in = self.subscribe(pose_topic, PoseEstimate, 1)
+        self.gps_in = self.subscribe(gps_topic, GpsFix, 1)
+        self.goal_out = self.advertise(goal_topic, PoseGoal, latched=True)
+        self.status_out = self.advertise(status_topic, Status, latched=True)
         self.index = 0
         self.reached = 0
         self.goal_id = 0

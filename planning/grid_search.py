@@ -37,7 +37,7 @@ _DC = np.array([0, 0, -1, 1, -1, 1, -1, 1], dtype=np.int64)
 
 
 @nb.njit(cache=True)
-def _push(hf, hg, hn, size, f, g, n):
+def heap_push(hf, hg, hn, size, f, g, n):
     """Insert into a binary heap ordered by lower f, then higher g (deeper on ties)."""
     i = size
     while i > 0:
@@ -55,7 +55,7 @@ def _push(hf, hg, hn, size, f, g, n):
 
 
 @nb.njit(cache=True)
-def _pop(hf, hg, hn, size):
+def heap_pop(hf, hg, hn, size):
     """Drop the root; ``size`` is the size after removal."""
     f, g, n = hf[size], hg[size], hn[size]
     i = 0
@@ -78,7 +78,7 @@ def _pop(hf, hg, hn, size):
 
 
 @nb.njit(cache=True)
-def _grow(hf, hg, hn, size):
+def heap_grow(hf, hg, hn, size):
     cap = 2 * len(hf)
     nf = np.empty(cap)
     ng = np.empty(cap)
@@ -114,7 +114,7 @@ def _astar(w, start, goal, g, parent, stamp, query, h_weight):
     stamp[start] = query
     g[start] = 0.0
     parent[start] = -1
-    _push(hf, hg, hn, 0, 0.0, 0.0, start)
+    heap_push(hf, hg, hn, 0, 0.0, 0.0, start)
     size = 1
     best, best_d2 = start, 1 << 62
     expanded = 0
@@ -122,7 +122,7 @@ def _astar(w, start, goal, g, parent, stamp, query, h_weight):
         cur, gk = hn[0], hg[0]
         size -= 1
         if size > 0:
-            _pop(hf, hg, hn, size)
+            heap_pop(hf, hg, hn, size)
         if stamp[cur] == closed or gk > g[cur]:
             continue  # a stale heap entry
         stamp[cur] = closed
@@ -155,8 +155,8 @@ def _astar(w, start, goal, g, parent, stamp, query, h_weight):
             g[nxt] = cand
             parent[nxt] = cur
             if size == len(hf):
-                hf, hg, hn = _grow(hf, hg, hn, size)
-            _push(hf, hg, hn, size, cand + h_weight * _octile(nr, nc, gr, gc), cand, nxt)
+                hf, hg, hn = heap_grow(hf, hg, hn, size)
+            heap_push(hf, hg, hn, size, cand + h_weight * _octile(nr, nc, gr, gc), cand, nxt)
             size += 1
     return False, best, expanded
 
@@ -231,7 +231,7 @@ def _jps(w, start, goal, g, parent, stamp, query):
     stamp[start] = query
     g[start] = 0.0
     parent[start] = -1
-    _push(hf, hg, hn, 0, 0.0, 0.0, start)
+    heap_push(hf, hg, hn, 0, 0.0, 0.0, start)
     size = 1
     best, best_d2 = start, 1 << 62
     expanded = 0
@@ -239,7 +239,7 @@ def _jps(w, start, goal, g, parent, stamp, query):
         cur, gk = hn[0], hg[0]
         size -= 1
         if size > 0:
-            _pop(hf, hg, hn, size)
+            heap_pop(hf, hg, hn, size)
         if stamp[cur] == closed or gk > g[cur]:
             continue
         stamp[cur] = closed
@@ -301,8 +301,8 @@ def _jps(w, start, goal, g, parent, stamp, query):
             g[jp] = cand
             parent[jp] = cur
             if size == len(hf):
-                hf, hg, hn = _grow(hf, hg, hn, size)
-            _push(hf, hg, hn, size, cand + _octile(jr, jc, gr, gc), cand, jp)
+                hf, hg, hn = heap_grow(hf, hg, hn, size)
+            heap_push(hf, hg, hn, size, cand + _octile(jr, jc, gr, gc), cand, jp)
             size += 1
     return False, best, expanded
 

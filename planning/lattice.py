@@ -8,13 +8,13 @@ pulled tight past a corner does that. Here the robot is a rectangle (any convex
 footprint) at 16 headings, the directions of the 16-neighbourhood. A state is a cell and a
 heading; it may drive one lattice step along its heading where the footprint fits, or
 spin to a neighbouring heading where the footprint's sweep fits. The collision masks are
-the obstacles (the C-space's inflation undone, as :mod:`planning.footprint` does) dilated
+the obstacles (the footprint policy's: the C-space's inflation undone) dilated
 by the footprint at each heading, and by its sweep between neighbouring headings, grown
 by half a cell's diagonal so a cell-centre lattice stays conservative. Costs are metres,
 with a spin counted as the distance the robot could have driven in the time it takes.
 
 The result is a jagged lattice path; :func:`shortcut` pulls it straight with the exact
-footprint check of :class:`~planning.footprint.FootprintChecker`, so what leaves here
+footprint check of :class:`~planning.footprint.FootprintPolicy`, so what leaves here
 passes the same test as every other path.
 """
 
@@ -29,8 +29,8 @@ import numba as nb
 import numpy as np
 
 from optctl.core.messages import CSpaceGrid
-from planning.footprint import padded
-from planning.grid_search import _grow, _pop, _push, disk_offsets
+from planning.footprint import FootprintPolicy, padded
+from planning.grid_search import heap_grow, heap_pop, heap_push
 
 #: lattice directions (dx, dy) in cells, counter-clockwise from +x
 DIRECTIONS = np.array([(1, 0), (2, 1), (1, 1), (1, 2), (0, 1), (-1, 2), (-1, 1), (-2, 1),
@@ -116,8 +116,8 @@ def _search(pose_free, spin_free, w, step_cost, dirs, spin_cost, starts, goal_r,
         g[s] = 0.0
         h = h_weight * math.hypot(r - goal_r, c - goal_c)
         if size == len(hf):
-            hf, hg, hn = _grow(hf, hg, hn, size)
-        _push(hf, hg, hn, size, h, 0.0, s)
+            hf, hg, hn = heap_grow(hf, hg, hn, size)
+        heap_push(hf, hg, hn, size, h, 0.0, s)
         size += 1
     expansions = 0
     found = -1
@@ -125,7 +125,7 @@ def _search(pose_free, spin_free, w, step_cost, dirs, spin_cost, starts, goal_r,
         s = hn[0]
         gs = hg[0]
         size -= 1
-        _pop(hf, hg, hn, size)
+        heap_pop(hf, hg, hn, size)
         if gs > g[s]:
             continue
         expansions += 1
@@ -158,8 +158,8 @@ def _search(pose_free, spin_free, w, step_cost, dirs, spin_cost, starts, goal_r,
                 g[ns] = ng
                 parent[ns] = s
                 if size == len(hf):
-                    hf, hg, hn = _grow(hf, hg, hn, size)
-                _push(hf, hg, hn, size, ng + h_weight * math.hypot(nr - goal_r, nc - goal_c),
+                    hf, hg, hn = heap_grow(hf, hg, hn, size)
+                heap_push(hf, hg, hn, size, ng + h_weight * math.hypot(nr - goal_r, nc - goal_c),
                       ng, ns)
                 size += 1
     if found < 0:
@@ -175,22 +175,6 @@ def _search(pose_free, spin_free, w, step_cost, dirs, spin_cost, starts, goal_r,
         out[i] = s
         s = parent[s]
     return out
-
-
-def obstacles_behind(grid: CSpaceGrid, inscribed_radius_m: float, lethal_cost: int,
-                     unknown_is_free: bool) -> np.ndarray:
-    """Boolean obstacles of a C-space map: lethal cells whose whole inflation disk is
-    lethal (off the map counts as lethal), as :mod:`planning.footprint` reads them."""
-    cells = grid.cells.astype(np.int16)
-    lethal = cells >= lethal_cost
-    if not unknown_is_free:
-        lethal |= cells < 0
-    disk = disk_offsets(inscribed_radius_m / grid.resolution_m - 0.5)
-    k = int(np.max(np.abs(disk))) if len(disk) else 0
-    kernel = np.zeros((2 * k + 1, 2 * k + 1), dtype=np.uint8)
-    kernel[disk[:, 0] + k, disk[:, 1] + k] = 1
-    return cv2.erode(lethal.view(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT,
-                     borderValue=1) > 0
 
 
 def _pooled(a: np.ndarray, factor: int) -> np.ndarray:
@@ -212,35 +196,26 @@ class LatticeSearch:
     spin step for the stop and restart a spin costs.
     """
 
-    def __init__(self, footprint, inscribed_radius_m: float, max_speed_mps: float,
-                 max_spin_radps: float, lethal_cost: int = 100, unknown_is_free: bool = True,
+    def __init__(self, policy: FootprintPolicy, max_speed_mps: float, max_spin_radps: float,
                  resolution_m: float = 0.1, spin_penalty_m: float = 0.3,
-                 heuristic_weight: float = 1.5, max_expansions: int = 4_000_000,
-                 bare_footprint=None, escape_m: float = 1.0):
-        self.footprint = np.asarray(footprint, dtype=float)
-        self.bare_footprint = None if bare_footprint is None else np.asarray(bare_footprint,
-                                                                             dtype=float)
-        self.escape_m = float(escape_m)
-        self.inscribed_radius_m = float(inscribed_radius_m)
+                 heuristic_weight: float = 1.5, max_expansions: int = 4_000_000):
+        self.policy = policy
+        self.footprint = policy.footprint
         self.max_speed_mps = float(max_speed_mps)
         self.max_spin_radps = float(max_spin_radps)
-        self.lethal_cost = int(lethal_cost)
-        self.unknown_is_free = bool(unknown_is_free)
         self.resolution_m = float(resolution_m)
         self.spin_penalty_m = float(spin_penalty_m)
         self.heuristic_weight = float(heuristic_weight)
         self.max_expansions = int(max_expansions)
         self._cache: tuple[CSpaceGrid, LatticeMasks, np.ndarray, np.ndarray] | None = None
-        self._bare: tuple[CSpaceGrid, LatticeMasks] | None = None
+        self._levels: dict[int, LatticeMasks] = {}  # masks of the padding ladder, this map
 
     def masks(self, grid: CSpaceGrid, w: np.ndarray) -> tuple[LatticeMasks, np.ndarray]:
         """The lattice's masks and step weights for ``grid`` (``w``: the planner's step
         multipliers, inf where the centre may not go)."""
         if self._cache is None or self._cache[0] is not grid:
             factor = max(1, int(round(self.resolution_m / grid.resolution_m)))
-            obstacles = _pooled(obstacles_behind(grid, self.inscribed_radius_m,
-                                                 self.lethal_cost, self.unknown_is_free),
-                                factor)
+            obstacles = _pooled(self.policy.obstacles(grid), factor)
             res = grid.resolution_m * factor
             masks = lattice_masks(obstacles, res, grid.origin_x, grid.origin_y,
                                   self.footprint)
@@ -248,28 +223,38 @@ class LatticeSearch:
             worst = float(np.nanmax(finite)) if np.isfinite(finite).any() else 1.0
             weights = _pooled(np.nan_to_num(finite, nan=worst), factor).astype(np.float64)
             self._cache = (grid, masks, np.ascontiguousarray(weights), obstacles)
+            self._levels = {0: masks}
         return self._cache[1], self._cache[2]
 
-    def _escape(self, grid: CSpaceGrid, masks: LatticeMasks, row: int, col: int
+    def _level_masks(self, level: int) -> LatticeMasks:
+        """The masks of the policy's padding ``level`` on the current map."""
+        if level not in self._levels:
+            masks = self._levels[0]
+            self._levels[level] = lattice_masks(self._cache[3], masks.resolution_m,
+                                                masks.origin_x, masks.origin_y,
+                                                self.policy.ladder[level])
+        return self._levels[level]
+
+    def _escape(self, masks: LatticeMasks, starts: np.ndarray, row: int, col: int
                 ) -> LatticeMasks:
-        """``masks`` where, within ``escape_m`` of a start the padded footprint does not
-        fit at, the bare body's masks apply (the robot must be able to leave)."""
-        if self._bare is None or self._bare[0] is not grid:
-            self._bare = (grid, lattice_masks(self._cache[3], masks.resolution_m,
-                                              masks.origin_x, masks.origin_y,
-                                              self.bare_footprint))
-        bare = self._bare[1]
-        n = int(math.ceil(self.escape_m / masks.resolution_m))
+        """The policy's escape rule on the lattice: where the padded footprint does not fit
+        at the start, the masks of the most padding that does (the bare body's if none)
+        apply within ``escape_m`` of it."""
+        levels = range(1, len(self.policy.ladder))
+        level = next((k for k in levels if self._level_masks(k).pose_free[
+            starts[:, 0], row, col].any()), levels[-1])
+        near_masks = self._level_masks(level)
+        n = int(math.ceil(self.policy.escape_m / masks.resolution_m))
         _, rows, cols = masks.pose_free.shape
         r0, r1, c0, c1 = max(0, row - n), min(rows, row + n + 1), max(0, col - n), min(
             cols, col + n + 1)
         rr, cc = np.mgrid[r0:r1, c0:c1]
         near = (np.hypot(rr - row, cc - col) <= n).astype(np.uint8)
         out = []
-        for padded_free, bare_free in ((masks.pose_free, bare.pose_free),
-                                       (masks.spin_free, bare.spin_free)):
+        for padded_free, near_free in ((masks.pose_free, near_masks.pose_free),
+                                       (masks.spin_free, near_masks.spin_free)):
             merged = padded_free.copy()
-            merged[:, r0:r1, c0:c1] |= bare_free[:, r0:r1, c0:c1] & near
+            merged[:, r0:r1, c0:c1] |= near_free[:, r0:r1, c0:c1] & near
             out.append(merged)
         return LatticeMasks(out[0], out[1], masks.resolution_m, masks.origin_x,
                             masks.origin_y)
@@ -296,9 +281,8 @@ class LatticeSearch:
         ahead = np.argmin(np.where(offset >= 0, offset, np.inf))
         behind = np.argmax(np.where(offset <= 0, offset, -np.inf))
         starts = np.array([(k, sr, sc) for k in {int(ahead), int(behind)}], dtype=np.int64)
-        if self.bare_footprint is not None and not masks.pose_free[starts[:, 0], sr,
-                                                                   sc].any():
-            masks = self._escape(grid, masks, sr, sc)
+        if len(self.policy.ladder) > 1 and not masks.pose_free[starts[:, 0], sr, sc].any():
+            masks = self._escape(masks, starts, sr, sc)
         step_cost = np.hypot(DIRECTIONS[:, 0], DIRECTIONS[:, 1]).astype(np.float64)
         turns = np.abs(np.remainder(np.roll(HEADINGS, -1) - HEADINGS + math.pi, 2 * math.pi)
                        - math.pi)

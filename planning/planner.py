@@ -20,6 +20,7 @@ from optctl.core.messages import (
     CrawlerState,
     CSpaceGrid,
     Goal,
+    PathList,
     PathSegment,
     PoseEstimate,
     PoseGoal,
@@ -28,11 +29,11 @@ from optctl.core.messages import (
 )
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
-from perception.fusion import fuse
+from perception.cspace_input import CSPACE_TOPICS, CSpaceInput
 from planning import segments as sg
 from planning.bug import follow_boundary
 from planning.fitting import arc_limits, fit_segments
-from planning.footprint import FootprintChecker
+from planning.footprint import FootprintPolicy
 from planning.grid_search import GridSearch, line_cost
 from planning.lattice import LatticeSearch, corners, shortcut
 
@@ -40,13 +41,10 @@ from planning.lattice import LatticeSearch, corners, shortcut
 @dataclass(frozen=True)
 class PlannerParams:
     rate_hz: float = param(10.0, lo=0.0, hi=1000.0, open_lo=True)
-    unknown_is_free: bool = param(True)
     goal_tolerance_m: float = param(0.0, lo=0.0, hi=100.0,
                                     doc="move a blocked goal to the nearest free pose "
                                         "within this distance (0: report it instead)")
     min_turn_radius_m: float = param(0.5, lo=0.0, hi=100.0)
-    lethal_cost: int = param(100, lo=1, hi=100, doc="C-space cost the robot's centre "
-                                                    "may not enter")
     cost_weight: float = param(1.0, lo=0.0, hi=100.0,
                                doc="step cost = length * (1 + cost_weight * cost / 100)")
     heuristic_weight: float = param(2.0, lo=1.0, hi=10.0,
@@ -60,10 +58,10 @@ class PlannerParams:
     coarse_above_cells: int = param(250_000, lo=0, hi=10**9,
                                     doc="maps with more cells are searched at half "
                                         "resolution first (string pulled at full)")
-    behind_replan_m: float = param(1.0, lo=0.01, hi=100.0,
-                                   doc="the robot this far from the desired pose ...")
     behind_replan_s: float = param(2.0, lo=0.0, hi=1000.0,
-                                   doc="... this long: plan again from where it is")
+                                   doc="the robot fallen behind the desired pose (further "
+                                       "than robot.max_following_error_m) this long: plan "
+                                       "again from where it is")
     lattice_resolution_m: float = param(0.1, lo=0.005, hi=1.0,
                                         doc="cell of the heading lattice searched where "
                                             "the footprint must turn in a tight place")
@@ -100,29 +98,24 @@ def estimated_time_s(segments: Sequence[PathSegment]) -> float:
 class GridPlanner:
     """Plans on one fused C-space grid; keeps its search workspace between calls."""
 
-    def __init__(self, params: PlannerParams, profile: RobotProfile):
+    def __init__(self, params: PlannerParams, profile: RobotProfile,
+                 policy: FootprintPolicy | None = None):
         self.params = params
         self.profile = profile
         self.limits = sg.SegmentLimits.from_profile(profile)
         self._search: GridSearch | None = None
-        self.checker = FootprintChecker.from_profile(profile, params.lethal_cost,
-                                                     params.unknown_is_free)
+        #: whether the body fits (default: the shipped footprint policy)
+        self.policy = policy if policy is not None else FootprintPolicy(profile)
         self._clear: tuple[CSpaceGrid, np.ndarray] | None = None
-        self.lattice = LatticeSearch(self.checker.footprint, profile.inscribed_radius_m,
-                                     profile.max_speed_mps, profile.max_spin_radps,
-                                     params.lethal_cost, params.unknown_is_free,
-                                     resolution_m=params.lattice_resolution_m,
-                                     bare_footprint=profile.footprint)
+        self.lattice = LatticeSearch(self.policy, profile.max_speed_mps,
+                                     profile.max_spin_radps,
+                                     resolution_m=params.lattice_resolution_m)
 
     # -- maps ---------------------------------------------------------------------------
     def weights(self, grid: CSpaceGrid) -> np.ndarray:
-        """Step-cost multipliers of the map's cells (float32, inf blocked), by lookup table:
-        1 + cost_weight·cost/100 below the lethal cost; unknown as free or lethal."""
-        lut = np.full(256, np.inf, dtype=np.float32)
-        costs = np.arange(self.params.lethal_cost)
-        lut[costs] = 1.0 + self.params.cost_weight * costs / 100.0
-        lut[255] = 1.0 if self.params.unknown_is_free else np.inf  # -1 as uint8
-        return lut[grid.cells.view(np.uint8)]
+        """Step-cost multipliers of the map's cells (float32, inf blocked): the policy's
+        lethal and unknown cells, ``cost_weight`` below."""
+        return self.policy.cost_weights(grid, self.params.cost_weight)
 
     def _clearance(self, grid: CSpaceGrid, w: np.ndarray) -> np.ndarray:
         """Metres from every cell centre to the nearest blocked cell; cached per map."""
@@ -155,7 +148,7 @@ class GridPlanner:
 
     def first_blocked_m(self, grid: CSpaceGrid, segments: Sequence[PathSegment]) -> float:
         """Metres along the path to the first place where the footprint collides."""
-        return self.checker.first_blocked_m(grid, segments)
+        return self.policy.first_blocked_m(grid, segments)
 
     # -- planning -----------------------------------------------------------------------
     def plan(self, grid: CSpaceGrid | None, start: tuple[float, float, float],
@@ -306,7 +299,7 @@ class GridPlanner:
 
         def fits(pose, point, from_start: bool) -> bool:
             leg = fit_segments(np.array([pose[:2], point]), pose[2], None, self.limits, 0.0)
-            return not self.checker.blocked_at(grid, leg, first_only=True,
+            return not self.policy.blocked_at(grid, leg, first_only=True,
                                                from_robot=from_start)[0].any()
 
         points = shortcut(corners(poses), start[2], fits)
@@ -326,10 +319,10 @@ class GridPlanner:
         enough for the footprint's sides on lines, enough to spin anywhere."""
         res = grid.resolution_m
         r = self.profile.inscribed_radius_m  # what the maps are inflated by
-        footprint = self.checker.footprint  # as checked (padded for pose error)
+        footprint = self.policy.footprint  # as checked (padded for pose error)
         # + 2 cells: the obstacles recovered behind the maps may be a cell too big
         side = max(float(np.max(np.abs(footprint[:, 1]))) - r, 0.0) + 2 * res
-        spin = max(self.checker.circumscribed_radius_m - r, 0.0) + 2 * res
+        spin = max(self.policy.circumscribed_radius_m - r, 0.0) + 2 * res
         return (0.0, side, spin)
 
     def _fit(self, grid, w, points, start_psi, goal_psi, arcs: bool = True
@@ -339,7 +332,7 @@ class GridPlanner:
         res = grid.resolution_m
 
         def arc_ok(seg):
-            return not self.checker.blocked_at(grid, [seg], first_only=True)[0].any()
+            return not self.policy.blocked_at(grid, [seg], first_only=True)[0].any()
 
         def arc_lim(radius):
             return arc_limits(self.limits, radius, p.max_lateral_accel_mps2,
@@ -406,23 +399,24 @@ class PathPlanner(Node):
     """
 
     def __init__(self, params: PlannerParams, profile: RobotProfile,
-                 map_topics: Sequence[str] = ("cspace/lidar", "cspace/sonar", "cspace/vision"),
+                 map_topics: Sequence[str] = CSPACE_TOPICS,
                  goal_topic: str = "pose_goal", crawler_topic: str = "crawler_des_state",
                  pose_topic: str = "pose_actual", path_topic: str = "path_list",
-                 status_topic: str = "planner/status", name: str = "planner"):
+                 status_topic: str = "planner/status", name: str = "planner",
+                 policy: FootprintPolicy | None = None):
         super().__init__(name, params.rate_hz)
         self.params = params
         self.profile = profile
-        self.core = GridPlanner(params, profile)
-        self.map_topics = tuple(map_topics)
-        for topic in self.map_topics:
-            self.subscribe(topic, 1)
-        self.goal_in = self.subscribe(goal_topic, 4)
-        self.crawler_in = self.subscribe(crawler_topic, 1)
-        self.pose_in = self.subscribe(pose_topic, 1)
-        self.path_out = self.advertise(path_topic, latched=True)
-        self.status_out = self.advertise(status_topic, latched=True)
-        self.maps: dict[str, CSpaceGrid] = {}
+        self.core = GridPlanner(params, profile, policy)
+        self.rejected: Counter = Counter()  # topic -> messages refused
+        #: full maps only: the planner acts on whole maps at their rate (the speed profiler
+        #: and the collision guard react to the tiles between them)
+        self.cspace = CSpaceInput(self, map_topics, tiles=False, rejected=self.rejected)
+        self.goal_in = self.subscribe(goal_topic, PoseGoal, 4)
+        self.crawler_in = self.subscribe(crawler_topic, CrawlerState, 1)
+        self.pose_in = self.subscribe(pose_topic, PoseEstimate, 1)
+        self.path_out = self.advertise(path_topic, PathList, latched=True)
+        self.status_out = self.advertise(status_topic, Status, latched=True)
         self.goal: PoseGoal | None = None
         self.crawler: CrawlerState | None = None
         self.pose: PoseEstimate | None = None
@@ -430,49 +424,33 @@ class PathPlanner(Node):
         self.path_id = 0
         self.state = "idle"
         self.plans: Counter = Counter()  # reason -> number of plans
-        self.rejected: Counter = Counter()  # topic -> messages refused
         self.last_result: PlanResult | None = None
         self._behind_since: float | None = None
 
     # -- inputs ---------------------------------------------------------------------------
     def _take_inputs(self) -> tuple[bool, bool]:
-        map_changed = False
-        for topic in self.map_topics:
-            for grid in self.inputs[topic].take():
-                if isinstance(grid, CSpaceGrid) and grid.cells.size and all(
-                        math.isfinite(v) for v in (grid.origin_x, grid.origin_y)):
-                    old = self.maps.get(topic)
-                    if old is not None and grid.stamp < old.stamp:
-                        self.rejected[topic] += 1
-                        continue
-                    self.maps[topic] = grid
-                    map_changed = True
-                else:
-                    self.rejected[topic] += 1
+        map_changed = self.cspace.update()
         goal_changed = False
         for goal in self.goal_in.take():
-            if not isinstance(goal, PoseGoal):
-                self.rejected["pose_goal"] += 1
-                continue
             if self.goal is None or goal.goal_id != self.goal.goal_id or (
                     goal.alternatives != self.goal.alternatives):
                 goal_changed = True
             self.goal = goal
         for state in self.crawler_in.take():
-            if isinstance(state, CrawlerState) and all(math.isfinite(v) for v in (
+            if all(math.isfinite(v) for v in (
                     state.x_des, state.y_des, state.psi_des, state.speed_des, state.lseg_des)):
                 self.crawler = state
             else:
                 self.rejected["crawler_des_state"] += 1
         for pose in self.pose_in.take():
-            if isinstance(pose, PoseEstimate) and pose.is_finite:
+            if pose.is_finite:
                 self.pose = pose
             else:
                 self.rejected["pose_actual"] += 1
         return map_changed, goal_changed
 
     def fused_map(self) -> CSpaceGrid | None:
-        return fuse([self.maps.get(t) for t in self.map_topics], unknown_cost=-1)
+        return self.cspace.fused()
 
     def _crawler_on_path(self) -> bool:
         return (self.crawler is not None and self.path_id > 0
@@ -567,12 +545,12 @@ class PathPlanner(Node):
         self._status(now, result.state, result.detail)
 
     def _robot_left_behind(self, now: float) -> bool:
-        """Has the robot been further than ``behind_replan_m`` from the desired pose for
-        ``behind_replan_s``? (Held by the collision guard where the path's turn does not
+        """Has the robot been further than ``robot.max_following_error_m`` from the desired
+        pose for ``behind_replan_s``? (Held by the collision guard where the path's turn does not
         fit the robot's actual pose: a new path from where it is gets it going.)"""
         c, pose = self.crawler, self.pose
         if c is None or pose is None or not self.path or c.done or math.hypot(
-                pose.x - c.x_des, pose.y - c.y_des) <= self.params.behind_replan_m:
+                pose.x - c.x_des, pose.y - c.y_des) <= self.profile.max_following_error_m:
             self._behind_since = None
             return False
         if self._behind_since is None:

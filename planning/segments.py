@@ -19,7 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from optctl.core.errors import UserError
+from optctl.core.geometry import wrap_angle
 from optctl.core.messages import PathList, PathSegment, SegType
+from optctl.core.robot import Limits
 
 #: continuity tolerances between consecutive segments (DESIGN.md §4, issue 4)
 GAP_TOLERANCE_M = 1e-3
@@ -61,22 +63,15 @@ class SegmentLimits:
 
     @classmethod
     def from_profile(cls, profile) -> SegmentLimits:
-        """The robot's own limits (a :class:`optctl.params.RobotProfile`)."""
-        return cls(profile.max_speed_mps, profile.max_spin_radps, profile.max_accel_mps2,
-                   profile.max_decel_mps2)
+        """The robot's own limits (a :class:`optctl.core.robot.RobotProfile`)."""
+        lim = Limits.from_robot(profile)
+        return cls(lim.max_speed_mps, lim.max_spin_radps, lim.max_accel_mps2,
+                   lim.max_decel_mps2)
 
     def scaled(self, speed_factor: float) -> SegmentLimits:
         """Speed and spin reduced by ``speed_factor`` (near obstacles); accelerations kept."""
         return SegmentLimits(self.max_speed * speed_factor, self.max_spin * speed_factor,
                              self.max_accel, self.max_decel)
-
-
-def wrap_angle(angle):
-    """Angle(s) wrapped to [-pi, pi)."""
-    kind = type(angle)
-    if kind is float or kind is int:
-        return (angle + math.pi) % (2 * math.pi) - math.pi
-    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
 
 
 # --------------------------------------------------------------------------- constructors

@@ -18,7 +18,7 @@ class BagPlayer(Node):
                  name: str = "bag_player"):
         super().__init__(name, rate_hz=rate_hz)
         self.topics = tuple(sorted(t.lstrip("/") for t in topics))
-        self._outputs = {t: self.advertise(t, latched=t.startswith("cspace/"))
+        self._outputs = {t: self.advertise(t, object, latched=t.startswith("cspace/"))
                          for t in self.topics}
         self._messages = read_bag(bag, self.topics) if self.topics else iter(())
         self._pending = next(self._messages, None)

@@ -19,10 +19,10 @@ from typing import Protocol
 from basicmicro import Basicmicro
 
 from optctl.core.errors import UserError
+from optctl.core.kinematics import body_velocity, wheel_split
 from optctl.core.messages import RawOdometry, VelocityCommand
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
-from robot_io.diff_drive import wheel_split
 from robot_io.driver_params import DriversParams
 
 
@@ -55,8 +55,7 @@ class SimulatedMotors:
     def _advance(self, now: float) -> None:
         if self._time_s is not None and now > self._time_s:
             left, right = self._targets
-            track = self.model.track_m
-            self.model.step(now - self._time_s, 0.5 * (left + right), (right - left) / track)
+            self.model.step(now - self._time_s, *body_velocity(left, right, self.model.track_m))
         self._time_s = now if self._time_s is None else max(self._time_s, now)
 
     def set_wheel_speeds(self, left_mps: float, right_mps: float, now: float) -> None:
@@ -137,8 +136,8 @@ class DiffDriveBase(Node):
         self.params = params
         self.profile = profile
         self.motors = motors
-        self.cmd = self.subscribe(cmd_topic)
-        self.out = self.advertise(odom_topic)
+        self.cmd = self.subscribe(cmd_topic, VelocityCommand)
+        self.out = self.advertise(odom_topic, RawOdometry)
         self.rejected = {"non_finite_command": 0, "encoder_read": 0}
         self.deadman_stops = 0
         self.wheel_targets = (0.0, 0.0)

@@ -49,8 +49,8 @@ class CameraDriver(Node):
         super().__init__(name, rate_hz=params.rate_hz)
         self.params = params
         self.frame_id = name
-        self.out = self.advertise(topic)
-        self.status_out = self.advertise(topic + "/status", latched=True)
+        self.out = self.advertise(topic, Image)
+        self.status_out = self.advertise(topic + "/status", Status, latched=True)
         self._open = open_capture or _open_capture
         self.counters = {"frames": 0, "disconnects": 0, "reconnects": 0, "open_failures": 0,
                          "unreadable": 0}

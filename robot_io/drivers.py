@@ -34,8 +34,10 @@ CARMEN_SUFFIXES = (".log", ".gz", ".gfs", ".clf", ".carmen")
 URG_SUFFIXES = (".dat",)
 
 
-def laser_log_format(path: str | Path, declared: str = "auto") -> str:
-    """``urg04lx`` or ``carmen`` for a laser log, from ``declared`` or the file name."""
+def laser_log_format(path: str | Path, declared: str = "auto",
+                     setting: str = "drivers.replay_format") -> str:
+    """``urg04lx`` or ``carmen`` for a laser log, from ``declared`` or the file name; an
+    extension it does not know is a UserError telling the user to set ``setting``."""
     if declared != "auto":
         return declared
     suffix = Path(path).suffix.lower()
@@ -44,7 +46,7 @@ def laser_log_format(path: str | Path, declared: str = "auto") -> str:
     if suffix in CARMEN_SUFFIXES:
         return "carmen"
     raise UserError(f"cannot tell the format of {path} from its extension: set "
-                    "drivers.replay_format (urg04lx or carmen)")
+                    f"{setting} (urg04lx or carmen)")
 
 
 def backend_kind(drivers: DriversParams) -> str:
@@ -64,13 +66,15 @@ def _sensor_backends(drivers: DriversParams) -> dict[str, str]:
 
 
 def simulate(drivers: DriversParams, profile: RobotProfile, sim: SimParams, world,
-             seed: int = 0, start=None) -> Simulation:
-    """The simulator with the sensors ``drivers`` sets to ``sim``: the one place it is wired."""
+             seed: int = 0, start=None, datum: tuple[float, float] | None = None
+             ) -> Simulation:
+    """The simulator with the sensors ``drivers`` sets to ``sim``: the one place it is wired.
+    ``datum``: the world origin's (latitude, longitude), None: the simulator's own site."""
     if world is None:
         raise UserError("the sim backends need a world (give --world)")
     backends = _sensor_backends(drivers)
     sensors = tuple(name for name in SENSORS if backends[name] == "sim")
-    return build_simulation(world, profile, sim, seed, start, sensors=sensors)
+    return build_simulation(world, profile, sim, seed, start, sensors=sensors, datum=datum)
 
 
 def build_drivers(drivers: DriversParams, profile: RobotProfile, sim: SimParams | None = None,

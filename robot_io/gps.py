@@ -10,6 +10,7 @@ per receiver epoch (GGA and RMC of one second are one measurement).
 
 from __future__ import annotations
 
+from optctl.core.messages import GpsFix
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
 from robot_io.driver_params import DriversParams
@@ -27,7 +28,7 @@ class GpsSerialDriver(Node):
                  rate_hz: float = 20.0):
         super().__init__("gps_driver", rate_hz)
         self.params = params
-        self.out = self.advertise(gps_topic)
+        self.out = self.advertise(gps_topic, GpsFix)
         self.decoder = NmeaDecoder()
         self.epochs = EpochFilter()
         self.port = ReconnectingPort(port or params.gps_port, params.gps_baud,

@@ -182,7 +182,7 @@ class LidarSerialDriver(Node):
                  rate_hz: float = 50.0):
         super().__init__("lidar_driver", rate_hz)
         self.params = params
-        self.out = self.advertise(scan_topic)
+        self.out = self.advertise(scan_topic, LaserScan)
         family, baud = MODELS[params.lidar_model]
         on_open = None
         if family == "ld":

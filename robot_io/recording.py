@@ -158,6 +158,13 @@ def local_topic(topic: str, msgtype: str) -> str:
     return topic
 
 
+def _definition(connection) -> str | None:
+    """The message definition a bag carries for a connection (None if it has none)."""
+    msgdef = getattr(connection, "msgdef", None)
+    text = getattr(msgdef, "data", msgdef)
+    return text if isinstance(text, str) and text else None
+
+
 def read_bag(path: str | Path, topics: Iterable[str] | None = None
              ) -> Iterator[tuple[str, float, Any]]:
     """(topic without slash, stamp in s, optctl message) in time order."""
@@ -179,7 +186,8 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None
             if kind is None:
                 continue
             stamp = timestamp / 1e9
-            yield topic, stamp, ros.deserialize(bytes(data), connection.msgtype, kind, stamp)
+            yield topic, stamp, ros.deserialize(bytes(data), connection.msgtype, kind, stamp,
+                                                msgdef=_definition(connection))
     except FormatError:
         raise
     except Exception as problem:

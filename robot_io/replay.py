@@ -41,7 +41,8 @@ class LogReplay(Node):
         self.records = sorted(records, key=lambda r: r[0])
         self.skipped = skipped
         self.published = 0
-        self._outputs = {topic: self.advertise(topic) for topic in {r[1] for r in records}}
+        self._outputs = {topic: self.advertise(topic, object)
+                         for topic in {r[1] for r in records}}
         self._start: float | None = None
 
     @property
@@ -216,7 +217,7 @@ class ImageReplay(Node):
 
         self._cv2 = cv2
         source = _log_path(path, params.camera_log, "camera")
-        self.out = self.advertise(image_topic)
+        self.out = self.advertise(image_topic, Image)
         self.skipped = 0
         self.published = 0
         self._video = None

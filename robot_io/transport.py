@@ -24,7 +24,7 @@ import zenoh.ext
 
 from optctl.core.config import param
 from optctl.core.errors import FormatError, UserError
-from optctl.core.messages import CSpaceGrid
+from optctl.core.messages import CSpaceGrid, CSpaceTile, GridTiles
 from optctl.core.node import Node
 from robot_io import ros
 
@@ -137,18 +137,13 @@ class TileEncoder:
         self.last = grid
         if not reset and not changed.any():
             return None
-        update = ros._t("map_msgs/msg/OccupancyGridUpdate")
-        header = ros._header(grid.stamp, "map")
         tiles = []
         for r, c in zip(*np.nonzero(changed), strict=True):
             row0, col0 = int(r) * t, int(c) * t
-            tile = cells[row0:row0 + t, col0:col0 + t]
-            tiles.append(update(header=header, x=col0, y=row0, width=tile.shape[1],
-                                height=tile.shape[0], data=np.ascontiguousarray(tile).ravel()))
-        message = ros._t(GRID_TILES)(header=header, resolution=grid.resolution_m,
-                                     origin_x=grid.origin_x, origin_y=grid.origin_y,
-                                     width=w, height=h, reset=reset, tiles=tiles)
-        data = bytes(ros.typestore().serialize_cdr(message, GRID_TILES))
+            tiles.append(CSpaceTile(grid.stamp, col0, row0, cells[row0:row0 + t, col0:col0 + t]))
+        message = GridTiles(grid.stamp, grid.resolution_m, grid.origin_x, grid.origin_y, w, h,
+                            reset, tuple(tiles))
+        _, data = ros.serialize(message)
         packed = zlib.compress(data, self.level)
         self.raw_bytes += cells.nbytes
         self.sent_bytes += len(packed)
@@ -169,7 +164,7 @@ class TileDecoder:
             data = inflate.decompress(payload, MAX_GRID_BYTES)
             if inflate.unconsumed_tail:
                 raise FormatError(f"grid tiles inflate to more than {MAX_GRID_BYTES} bytes")
-            message = ros.typestore().deserialize_cdr(data, GRID_TILES)
+            message = ros.deserialize(data, GRID_TILES, GridTiles)
         except FormatError:
             raise
         except Exception as problem:
@@ -184,13 +179,12 @@ class TileDecoder:
         else:
             cells = cells.copy()  # the grid published last stays as it was
         for tile in message.tiles:
-            if not (0 <= tile.x <= w - tile.width and 0 <= tile.y <= h - tile.height
-                    and len(tile.data) == tile.width * tile.height):
-                raise FormatError(f"grid tiles: a {tile.width}x{tile.height} tile at "
-                                  f"({tile.x}, {tile.y}) does not fit the {w}x{h} grid")
-            cells[tile.y:tile.y + tile.height, tile.x:tile.x + tile.width] = np.asarray(
-                tile.data, np.int8).reshape(tile.height, tile.width)
-        grid = CSpaceGrid(ros._seconds(message.header), float(message.resolution),
+            th, tw = tile.cells.shape
+            if not (0 <= tile.col <= w - tw and 0 <= tile.row <= h - th):
+                raise FormatError(f"grid tiles: a {tw}x{th} tile at ({tile.col}, {tile.row}) "
+                                  f"does not fit the {w}x{h} grid")
+            cells[tile.row:tile.row + th, tile.col:tile.col + tw] = tile.cells
+        grid = CSpaceGrid(message.stamp, float(message.resolution),
                           message.origin_x, message.origin_y, cells)
         self.cells = cells
         return grid
@@ -210,8 +204,8 @@ class ZenohBridge(Node):
         self.prefix = params.key_prefix
         self.session = session if session is not None else open_session(params)
         self._own_session = session is None
-        self.exports = {topic: self.subscribe(topic, depth=100) for topic in export}
-        self.imports = {topic: self.advertise(topic, latched=topic in latched)
+        self.exports = {topic: self.subscribe(topic, object, depth=100) for topic in export}
+        self.imports = {topic: self.advertise(topic, object, latched=topic in latched)
                         for topic in import_}
         self.latched = set(latched)
         self._encoders: dict[str, TileEncoder] = {}

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 
 from optctl.app.registry import STACK_NODES, Config, build_node
-from optctl.app.stack import Progress, build_stack, summarize
+from optctl.app.stack import Progress, build_stack, run_context, summarize
 from optctl.core.config import dump
 from optctl.core.errors import UserError
 from optctl.core.executors import RealTimeExecutor
@@ -117,12 +117,16 @@ def run_nodes(config: Config, names: Sequence[str], *, listen=None, connect=None
               world=None, seed: int = 0, stream=sys.stderr) -> dict:
     """``optctl node``: the named nodes (``sim`` is the simulator) in this process."""
     nodes: list[Node] = []
+    simulation = None
+    if "sim" in names:  # the nodes beside it learn its start and datum
+        simulation = simulate(config.drivers, config.robot, config.sim,
+                              world or load_world(None), seed, datum=config.datum.point)
+    run = run_context(None, simulation, simulated_time=False)
     for name in names:
         if name == "sim":
-            nodes += simulate(config.drivers, config.robot, config.sim,
-                              world or load_world(None), seed).nodes
+            nodes += simulation.nodes
         elif name in STACK_NODES:
-            nodes.append(build_node(name, config))
+            nodes.append(build_node(name, config, run))
         else:
             raise UserError(f"unknown node {name!r} (nodes: sim, {', '.join(STACK_NODES)})")
     executor = RealTimeExecutor(epoch_s=epoch_s)

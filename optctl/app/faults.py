@@ -2,13 +2,14 @@
 
 Faults sit around the simulated devices and the topics, never inside the stack's nodes:
 
-- topic faults tap a publisher's output (:class:`_Tap` stands in for the bus behind one
-  node's ``Output``), so every message passes the fault first: LIDAR dropouts, delays
-  (held back and released by the injector node) and NaN bursts on ``scan``; NaN poses on
-  ``pose_actual``; dropouts of ``odom_raw``; GPS outages and jumps on ``gps/fix``;
+- topic faults are bus taps (:meth:`optctl.core.bus.Bus.add_tap`), so every message on
+  the topic passes the fault first: LIDAR dropouts, delays (held back and released by the
+  injector node past the tap) and NaN bursts on ``scan``; NaN poses on ``pose_actual``;
+  dropouts of ``odom_raw``; GPS outages and jumps on ``gps/fix``;
 - device faults wrap the simulated hardware: wheel slip (the ground moves less than the
-  wheels turn, which odometry cannot see), an MPC solver that fails (its ``solve`` returns
-  a failed status, so steering must fall back to Newman's law and count it);
+  wheels turn, which odometry cannot see); an MPC solver that fails goes through the
+  controller's solve hook (:meth:`optctl.control.mpc.MpcController.set_solve_hook`: the
+  solve reports a failure, so steering must fall back to Newman's law and count it);
 - ``raise_node`` makes a node's ``step`` raise :class:`InjectedFault` for ``raise_s``;
 - world faults add obstacles to the run's world: a barrel that pops up on the path closer
   than the profiler's look-ahead, at cruise (``popup_*``) and one that crosses the path ahead
@@ -23,14 +24,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from types import SimpleNamespace
 
 import numpy as np
 
+from optctl.control.mpc import MpcController, SolveStatus
 from optctl.core.config import param
 from optctl.core.errors import UserError
 from optctl.core.geodesy import enu_to_geodetic, geodetic_to_enu
-from optctl.core.messages import GpsFix, LaserScan, PoseEstimate, SegType
+from optctl.core.messages import CrawlerState, GpsFix, LaserScan, PathList, PoseEstimate, SegType
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
 from planning import segments as geometry
@@ -109,40 +110,6 @@ class Window:
         return self.start_s <= t < self.end_s
 
 
-class _Tap:
-    """Stands in for the bus behind one ``Output``: the injector sees each message first."""
-
-    def __init__(self, bus, injector: FaultInjector):
-        self.bus = bus
-        self.injector = injector
-
-    def publish(self, topic: str, message) -> None:
-        message = self.injector.tamper(topic, message)
-        if message is not None:
-            self.bus.publish(topic, message)
-
-
-class _FailingSolver:
-    """An OSQP solver whose ``solve`` reports failure inside the window."""
-
-    def __init__(self, solver, status, window: Window, clock, injector: FaultInjector):
-        self._solver = solver
-        self._status = status
-        self._window = window
-        self._clock = clock
-        self._injector = injector
-
-    def solve(self, *args, **kwargs):
-        if self._window.active(self._clock()):
-            self._injector.count("mpc_failure")
-            return SimpleNamespace(x=None, y=None,
-                                   info=SimpleNamespace(status_val=self._status))
-        return self._solver.solve(*args, **kwargs)
-
-    def __getattr__(self, name):
-        return getattr(self._solver, name)
-
-
 def clearance_m(footprint, pose: tuple[float, float, float], cx: float, cy: float,
                 radius: float) -> float:
     """Distance from a circle to the footprint polygon at ``pose`` (<= 0: touching)."""
@@ -209,8 +176,8 @@ class FaultInjector(Node):
         self.gps_offset = (p.gps_jump_m * math.cos(angle), p.gps_jump_m * math.sin(angle))
         self.injected = {k: 0 for k in self.windows}
         self.events: list[dict] = []
-        self.state_in = self.subscribe(state_topic)
-        self.path_in = self.subscribe(path_topic, depth=8)
+        self.state_in = self.subscribe(state_topic, CrawlerState)
+        self.path_in = self.subscribe(path_topic, PathList, depth=8)
         self.paths: dict[int, tuple] = {}
         self.delayed: list[tuple[float, str, object]] = []
         self._world_dynamic = simulation.world.dynamic
@@ -242,17 +209,15 @@ class FaultInjector(Node):
         if {"gps_jump", "gps_outage"} & set(self.windows) and sim.gps:
             taps.append((sim.gps, "gps/fix"))
         for node, topic in taps:
-            out = node.outputs[topic]
-            out._bus = _Tap(out._bus, self)
+            topic = node.outputs[topic].topic
+            bus.add_tap(topic, lambda message, topic=topic: self.tamper(topic, message))
         if "wheel_slip" in self.windows:
             self._wrap_slip(sim.robot)
         if "mpc_failure" in self.windows:
             controller = getattr(nodes.get("steering"), "controller", None)
-            if controller is None or not hasattr(controller, "solver"):
+            if not isinstance(controller, MpcController):
                 raise UserError("faults.mpc_failure_s needs the MPC steering controller")
-            controller.solver = _FailingSolver(
-                controller.solver, controller._osqp_status.OSQP_MAX_ITER_REACHED,
-                self.windows["mpc_failure"], self.clock, self)
+            controller.set_solve_hook(self._mpc_failure)
         if "node_raise" in self.windows:
             every = {n.name: n for n in executor.nodes}
             node = every.get(self.params.raise_node)
@@ -262,6 +227,13 @@ class FaultInjector(Node):
             self._wrap_raise(node)
         executor.add(self)
         return self
+
+    def _mpc_failure(self) -> SolveStatus | None:
+        """The MPC's solve hook: inside the window the solve fails (iteration limit)."""
+        if self.active("mpc_failure", self.clock()):
+            self.count("mpc_failure")
+            return SolveStatus.FAILED
+        return None
 
     def _wrap_slip(self, model) -> None:
         propose, keep = model.propose, 1.0 - self.params.wheel_slip
@@ -344,7 +316,7 @@ class FaultInjector(Node):
             due = [d for d in self.delayed if d[0] <= now]
             self.delayed = [d for d in self.delayed if d[0] > now]
             for _, topic, message in due:
-                self.bus.publish(topic, message)
+                self.bus.publish(topic, message, taps=False)  # past the tap that held it
         for path in self.path_in.take():
             self.paths = {path.path_id: tuple(path.segments)}
         speed = self.simulation.robot.state.speed

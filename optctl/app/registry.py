@@ -3,7 +3,10 @@ they make up (a section per node, as Nav2 does, plus the robot profile).
 
 ``build_node(name, config)`` is the one place a node of the stack is constructed, so ``optctl
 run``, ``optctl node``, ``optctl replay`` and the distributed run all build the same nodes.
-Each node module owns its parameters dataclass; this module only gathers them.
+Each node module owns its parameters dataclass; this module only gathers them. What a run
+knows beyond the file (the mission, a simulated start, the simulated world's datum, the
+simulated clock) is handed to the factories as a :class:`RunContext`, never written into a
+node's section.
 """
 
 from __future__ import annotations
@@ -19,12 +22,14 @@ from optctl.control.steering import Steering, SteeringParams
 from optctl.core.camera_model import CameraParams, intrinsics_for
 from optctl.core.config import load_file, param
 from optctl.core.errors import UserError
+from optctl.core.geodesy import Datum
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
 from perception.lidar_mapper import LidarMapperNode, LidarMapperParams
 from perception.pose_estimator import PoseEstimatorNode, PoseEstimatorParams
 from perception.sonar_mapper import SonarMapperNode, SonarMapperParams
 from perception.vision.mapper import VisionMapperNode, VisionMapperParams
+from planning.footprint import FootprintPolicy, FootprintPolicyParams
 from planning.goal_publisher import GoalPublisher, GoalPublisherParams, GoalSpec
 from planning.planner import PathPlanner, PlannerParams
 from robot_io.driver_params import DriversParams
@@ -37,6 +42,10 @@ class Config:
     """The whole configuration file: one section per node plus the robot profile."""
 
     robot: RobotProfile = param(default_factory=RobotProfile)
+    #: the map frame's origin on the earth (estimator, GPS goals, the simulated GPS)
+    datum: Datum = param(default_factory=Datum)
+    #: how every footprint check reads the maps (planner, lattice, profiler, guard)
+    footprint: FootprintPolicyParams = param(default_factory=FootprintPolicyParams)
     sim: SimParams = param(default_factory=SimParams)
     goal_publisher: GoalPublisherParams = param(default_factory=GoalPublisherParams)
     pose_estimator: PoseEstimatorParams = param(default_factory=PoseEstimatorParams)
@@ -59,33 +68,65 @@ def load_config(path=None) -> Config:
     return Config() if path is None else load_file(path, Config, base=Config())
 
 
+def footprint_policy(config: Config) -> FootprintPolicy:
+    """The configured footprint policy (one per node: it caches per map)."""
+    return FootprintPolicy(config.robot, config.footprint)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunContext:
+    """What a run knows beyond the config file, handed to the node factories.
+
+    ``mission``: the goal publisher's sub-goals (None: its section's); ``start``: the pose
+    (x, y, psi) a simulated robot is set down at: the pose estimator starts there unless its
+    section gives an initial pose; ``world_datum``: where the simulated world lies (latitude,
+    longitude), the map frame's datum when the config's ``datum`` gives none;
+    ``simulated_time``: the nodes run on the simulated clock (steering's MPC then keeps
+    only its iteration cap, see ``SIMULATED_TIME_BUDGET_MS``).
+    """
+
+    mission: tuple | None = None
+    start: tuple[float, float, float] | None = None
+    world_datum: tuple[float, float] | None = None
+    simulated_time: bool = False
+
+    def datum(self, config: Config) -> tuple[float, float] | None:
+        """The map frame's datum: the config's, else the simulated world's, else None
+        (the first GPS fix)."""
+        return config.datum.point or self.world_datum
+
+
 #: each stack node's factory, in the order the simulated executor steps them at one instant:
 #: estimate, map, then plan, crawl, profile, steer (so a command uses this instant's data)
-NODE_FACTORIES: dict[str, Callable[..., Node]] = {
-    "pose_estimator": lambda c, mission: PoseEstimatorNode(c.pose_estimator, c.robot),
-    "lidar_mapper": lambda c, mission: LidarMapperNode(c.lidar_mapper, c.robot),
-    "sonar_mapper": lambda c, mission: SonarMapperNode(c.sonar_mapper, c.robot),
-    "vision_mapper": lambda c, mission: VisionMapperNode(c.vision_mapper, c.robot,
-                                                         intrinsics_for(c.camera)),
-    "goal_publisher": lambda c, mission: GoalPublisher(c.goal_publisher, c.robot,
-                                                       mission=mission),
-    "planner": lambda c, mission: PathPlanner(c.planner, c.robot),
-    "crawler": lambda c, mission: PathCrawler(c.crawler, c.robot),
-    "speed_profiler": lambda c, mission: SpeedProfiler(c.speed_profiler, c.robot),
-    "steering": lambda c, mission: Steering(
-        c.steering, c.robot, cmd_topic="cmd_vel/steering",
-        profile_fraction=c.speed_profiler.authority_fraction),
-    "collision_guard": lambda c, mission: CollisionGuard(c.collision_guard, c.robot),
+NODE_FACTORIES: dict[str, Callable[[Config, RunContext], Node]] = {
+    "pose_estimator": lambda c, run: PoseEstimatorNode(c.pose_estimator, c.robot,
+                                                       datum=run.datum(c), start=run.start),
+    "lidar_mapper": lambda c, run: LidarMapperNode(c.lidar_mapper, c.robot),
+    "sonar_mapper": lambda c, run: SonarMapperNode(c.sonar_mapper, c.robot),
+    "vision_mapper": lambda c, run: VisionMapperNode(c.vision_mapper, c.robot,
+                                                     intrinsics_for(c.camera)),
+    "goal_publisher": lambda c, run: GoalPublisher(c.goal_publisher, c.robot,
+                                                   mission=run.mission, datum=run.datum(c)),
+    "planner": lambda c, run: PathPlanner(c.planner, c.robot, policy=footprint_policy(c)),
+    "crawler": lambda c, run: PathCrawler(c.crawler, c.robot),
+    "speed_profiler": lambda c, run: SpeedProfiler(
+        c.speed_profiler, c.robot, policy=footprint_policy(c),
+        preview_steps=c.steering.horizon_steps, preview_dt_s=c.steering.horizon_dt_s),
+    "steering": lambda c, run: Steering(c.steering, c.robot, cmd_topic="cmd_vel/steering",
+                                        simulated_time=run.simulated_time),
+    "collision_guard": lambda c, run: CollisionGuard(c.collision_guard, c.robot,
+                                                     policy=footprint_policy(c)),
 }
 STACK_NODES = tuple(NODE_FACTORIES)
 
 
-def build_node(name: str, config: Config, *, mission=None) -> Node:
-    """A stack node by its name (see ``STACK_NODES``), configured from ``config``."""
+def build_node(name: str, config: Config, run: RunContext | None = None) -> Node:
+    """A stack node by its name (see ``STACK_NODES``), configured from ``config`` and what
+    the run knows besides (``run``)."""
     factory = NODE_FACTORIES.get(name)
     if factory is None:
         raise UserError(f"unknown node {name!r} (nodes: {', '.join(STACK_NODES)})")
-    return factory(config, mission)
+    return factory(config, run or RunContext())
 
 
 def mission_of(goals) -> tuple:

@@ -12,7 +12,7 @@ from typing import TextIO
 from optctl.app.faults import FaultInjector, FaultParams
 from optctl.app.live_view import FoxgloveView
 from optctl.app.monitor import RunMonitor
-from optctl.app.registry import STACK_NODES, Config, build_node, mission_of
+from optctl.app.registry import STACK_NODES, Config, RunContext, build_node, mission_of
 from optctl.core.bus import Bus
 from optctl.core.errors import UserError
 from optctl.core.executors import RealTimeExecutor, SimExecutor
@@ -56,25 +56,18 @@ class Stack:
             close()
 
 
-def placed_in(config: Config, start) -> Config:
-    """The config of a robot placed at a known start in a simulated world.
-
-    The map frame is the world's: the pose estimator starts from the start pose (as a robot
-    set down at a surveyed start) and uses the simulated GPS's datum, unless the user's
-    config already says otherwise.
-    """
-    estimator, gps = config.pose_estimator, config.sim.gps
-    if estimator.datum_latitude_deg is None or estimator.datum_longitude_deg is None:
-        estimator = replace(estimator, datum_latitude_deg=gps.datum_latitude_deg,
-                            datum_longitude_deg=gps.datum_longitude_deg)
-    if (estimator.initial_x_m, estimator.initial_y_m, estimator.initial_psi_rad) == (0, 0, 0):
-        estimator = replace(estimator, initial_x_m=start.x, initial_y_m=start.y,
-                            initial_psi_rad=start.psi)
-    goals = config.goal_publisher
-    if goals.datum_latitude_deg is None or goals.datum_longitude_deg is None:
-        goals = replace(goals, datum_latitude_deg=gps.datum_latitude_deg,
-                        datum_longitude_deg=gps.datum_longitude_deg)
-    return replace(config, pose_estimator=estimator, goal_publisher=goals)
+def run_context(goals: Sequence | None, simulation, simulated_time: bool) -> RunContext:
+    """What the nodes learn from the run rather than the file: the mission (None: the goal
+    publisher's section's) and, in a simulated world, the start the robot is set down at
+    (as at a surveyed start: the pose estimator begins there unless its section gives an
+    initial pose) and the world's datum (the map frame is the world's unless the config's
+    ``datum`` says otherwise)."""
+    mission = None if goals is None else mission_of(goals)
+    if simulation is None:
+        return RunContext(mission=mission, simulated_time=simulated_time)
+    s = simulation.robot.state
+    return RunContext(mission=mission, start=(s.x, s.y, s.psi),
+                      world_datum=simulation.datum, simulated_time=simulated_time)
 
 
 def build_stack(config: Config, world, goals: Sequence, start, options: StackOptions,
@@ -83,17 +76,13 @@ def build_stack(config: Config, world, goals: Sequence, start, options: StackOpt
     simulation = None
     if kind == "sim":
         simulation = simulate(config.drivers, config.robot, config.sim, world, options.seed,
-                              start)
-        config = placed_in(config, simulation.robot.state)
+                              start, datum=config.datum.point)
         drivers = simulation.nodes
     else:
         drivers = build_drivers(config.drivers, config.robot, config.sim, world, options.seed)
     bus = bus or Bus()
     realtime = options.realtime or kind == "hardware"
-    if not realtime:
-        # simulated time stands still while a node computes: a wall-clock budget on the
-        # MPC would only make a run depend on the machine's load (its iteration cap stays)
-        config = replace(config, steering=replace(config.steering, time_budget_ms=1000.0))
+    run = run_context(goals, simulation, simulated_time=not realtime)
     executor = (RealTimeExecutor(bus=bus, epoch_s=options.epoch_s) if realtime
                 else SimExecutor(bus=bus))
     monitor = RunMonitor(goal_count=len(goals)).attach(bus)
@@ -104,10 +93,9 @@ def build_stack(config: Config, world, goals: Sequence, start, options: StackOpt
         camera = replace(config.camera, rate_hz=config.sim.camera_rate_hz)
         executor.add(SimCamera(camera, config.robot, world, simulation.robot,
                                seed=options.seed))
-    mission = mission_of(goals)
     for name in STACK_NODES:
         if name in node_names and (options.vision or name != "vision_mapper"):
-            stack.nodes[name] = executor.add(build_node(name, config, mission=mission))
+            stack.nodes[name] = executor.add(build_node(name, config, run))
     if simulation is not None:  # config.faults: injected around devices and topics
         inject_faults(config, stack, options.seed)
     if options.record:
@@ -127,9 +115,7 @@ def inject_faults(config: Config, stack: Stack, seed: int) -> FaultInjector | No
         return None
     if stack.simulation is None:
         raise UserError("faults (config section 'faults') need the simulator")
-    gps = config.sim.gps
-    injector = FaultInjector(config.faults, config.robot,
-                             (gps.datum_latitude_deg, gps.datum_longitude_deg),
+    injector = FaultInjector(config.faults, config.robot, stack.simulation.datum,
                              stack.simulation, seed)
     if not injector.windows:
         return None

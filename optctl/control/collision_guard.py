@@ -10,15 +10,17 @@ acceleration limit for ``hold_s``, then brake to rest. That matters at speed: a 
 moving at 1 m/s needs a metre to stop, and while both wheels brake at their limit the
 spin they had is kept, so a "spin only" or "stop" command still sweeps an arc. The real
 footprint is tested along the whole sweep, stop included, against the fused C-space maps
-with the planner's own check.
+(full maps and the tiles between them, :class:`perception.cspace_input.CSpaceInput`) with
+the planner's own check (:class:`planning.footprint.FootprintPolicy`).
 
 A command whose sweep is free passes; the guard's own stop then stays possible at the next
 command. Otherwise it sends, of "spin only" (forward speed dropped) and "stop", the first
 whose braking sweep is free, or else the one that meets the obstacle latest (the best
 stop left). The footprint is padded (``footprint_padding_m``: what the estimate may be
-off by); a robot inside its padding already may move on but not get closer, and one whose
-bare body the map shows touching (pushed, or the map moved) may take a command that gets
-it clear within ``escape_s`` and keeps it clear.
+off by); the policy's escape rule lets a robot inside its padding already move on but not
+get closer, and one whose bare body the map shows touching (pushed, or the map moved) take
+a command that gets it clear and keeps it clear; such a way out is rolled out with the
+command held ``escape_s``.
 """
 
 from __future__ import annotations
@@ -31,11 +33,12 @@ import numba as nb
 import numpy as np
 
 from optctl.core.config import param
-from optctl.core.messages import CSpaceGrid, Status, VelocityCommand
+from optctl.core.kinematics import arc_step, body_velocity, wheel_split
+from optctl.core.messages import CSpaceGrid, PoseEstimate, Status, VelocityCommand
 from optctl.core.node import Node
-from optctl.core.robot import RobotProfile
-from perception.fusion import MapFusion
-from planning.footprint import FootprintChecker, padded
+from optctl.core.robot import Limits, RobotProfile
+from perception.cspace_input import CSPACE_TOPICS, CSpaceInput
+from planning.footprint import FootprintPolicy
 
 
 @dataclass(frozen=True)
@@ -43,27 +46,26 @@ class CollisionGuardParams:
     hold_s: float = param(0.1, lo=0.0, hi=5.0,
                           doc="each command is rolled out held this long, then braking to "
                               "rest, against the maps")
-    actuator_lag_s: float = param(0.1, lo=0.0, hi=5.0,
-                                  doc="the base's first-order wheel-speed lag (the rollout's)")
     wheel_accel_mps2: float | None = param(None, lo=0.0, hi=100.0, open_lo=True,
                                            doc="each wheel's acceleration limit; None: "
                                                "max(accel, decel) + max_spin_accel * track "
-                                               "/ 2, what the profile's limits need")
+                                               "/ 2, what the profile's limits need (the "
+                                               "wheels' lag is robot.actuator_lag_s)")
     max_rollout_s: float = param(5.0, lo=0.1, hi=60.0,
                                  doc="a rollout ends here even if the base is not at rest")
     escape_s: float = param(1.0, lo=0.0, hi=10.0,
-                            doc="the bare body touching on the map already, a command is "
-                                "let through if held this long it gets clear and keeps so")
+                            doc="the bare body touching on the map already, a way out is "
+                                "rolled out with the command held this long (the escape "
+                                "rule itself is the footprint policy's)")
 
 
-CSPACE_TOPICS = ("cspace/lidar", "cspace/sonar", "cspace/vision")
 #: integration step of a rollout (the simulated base's physics period)
 STEP_S = 0.01
 #: a wheel this slow has (with its lag) less than a millimetre left to travel
 REST_MPS = 0.01
-#: steps of clearance inside the padding (a robot closer than its padding to an obstacle
-#: may not get closer than the step it is at)
-PADDING_STEPS = 4
+#: the robot's own kinematics (:mod:`optctl.core.kinematics`), compiled for the rollout
+_arc_step = nb.njit(cache=True)(arc_step)
+_body_velocity = nb.njit(cache=True)(body_velocity)
 
 
 @nb.njit(cache=True)
@@ -89,18 +91,9 @@ def _sweep(x, y, psi, left, right, target_left, target_right, hold_s, dt, decay,
         new_left = left + min(max(new_left - left, -dv_max), dv_max)
         new_right = target_right + (right - target_right) * decay
         new_right = right + min(max(new_right - right, -dv_max), dv_max)
-        speed = 0.25 * (left + new_left + right + new_right)
-        spin = 0.5 * (right + new_right - left - new_left) / track
-        dpsi = spin * dt
-        if abs(dpsi) < 1e-9:
-            mid = psi + 0.5 * dpsi
-            x += speed * dt * math.cos(mid)
-            y += speed * dt * math.sin(mid)
-        else:
-            r = speed / spin
-            x += r * (math.sin(psi + dpsi) - math.sin(psi))
-            y -= r * (math.cos(psi + dpsi) - math.cos(psi))
-        psi += dpsi
+        # the wheels ramp linearly over the step; their mean speeds drive the arc
+        speed, spin = _body_velocity(0.5 * (left + new_left), 0.5 * (right + new_right), track)
+        x, y, psi = _arc_step(x, y, psi, speed, spin, dt)
         left, right = new_left, new_right
         t += dt
         moved += (abs(speed) + abs(spin) * reach) * dt
@@ -126,21 +119,16 @@ class BaseModel:
 
     @classmethod
     def from_params(cls, params: CollisionGuardParams, profile: RobotProfile) -> BaseModel:
+        limits = Limits.from_robot(profile)
         accel = params.wheel_accel_mps2
         if accel is None:  # a base that meets the profile's limits can do at least this
-            accel = (max(profile.max_accel_mps2, profile.max_decel_mps2)
-                     + profile.max_spin_accel_radps2 * profile.track_width_m / 2)
-        return cls(profile.track_width_m, profile.max_wheel_speed_mps, accel,
-                   params.actuator_lag_s)
+            accel = limits.wheel_accel_mps2
+        return cls(limits.track_width_m, limits.max_wheel_speed_mps, accel,
+                   profile.actuator_lag_s)
 
     def wheels(self, speed: float, spin: float) -> tuple[float, float]:
         """(left, right) for a body command, scaled together into the wheel limit."""
-        half = self.track_m / 2
-        left, right = speed - spin * half, speed + spin * half
-        peak = max(abs(left), abs(right))
-        if peak > self.wheel_limit_mps:
-            left, right = left * self.wheel_limit_mps / peak, right * self.wheel_limit_mps / peak
-        return left, right
+        return wheel_split(speed, spin, self.track_m, self.wheel_limit_mps)
 
     def sweep(self, pose: tuple[float, float, float], speed: float, spin: float,
               command: tuple[float, float], hold_s: float, max_s: float, spacing_m: float,
@@ -162,24 +150,19 @@ class CollisionGuard(Node):
     def __init__(self, params: CollisionGuardParams, profile: RobotProfile, *,
                  cmd_in_topic: str = "cmd_vel/steering", cmd_topic: str = "cmd_vel",
                  pose_topic: str = "pose_actual", cspace_topics: Sequence[str] = CSPACE_TOPICS,
-                 status_topic: str = "collision_guard/status", name: str = "collision_guard"):
+                 status_topic: str = "collision_guard/status", name: str = "collision_guard",
+                 policy: FootprintPolicy | None = None):
         super().__init__(name, rate_hz=None)
         self.params = params
-        pad = profile.footprint_padding_m
-        #: the padded footprint, then ever less padding, down to the bare body
-        self.checkers = [FootprintChecker(padded(profile.footprint, pad * k / PADDING_STEPS),
-                                          profile.inscribed_radius_m)
-                         for k in range(PADDING_STEPS, -1 if pad > 0 else PADDING_STEPS - 1,
-                                        -1)]
-        self.checker = self.checkers[0]
+        #: whether the body fits (default: the shipped footprint policy)
+        self.policy = policy if policy is not None else FootprintPolicy(profile)
         self.base = BaseModel.from_params(params, profile)
         self.base.sweep((0.0, 0.0, 0.0), 0.0, 0.0, (0.0, 0.0), 0.0, STEP_S, 1.0, 1.0)  # jit now
-        self.fusion = MapFusion(unknown_cost=-1)
-        self.cmd_in = self.subscribe(cmd_in_topic, depth=4)
-        self.pose_in = self.subscribe(pose_topic)
-        self.maps_in = [self.subscribe(t) for t in cspace_topics]
-        self.cmd_out = self.advertise(cmd_topic)
-        self.status_out = self.advertise(status_topic, latched=True)
+        self.cmd_in = self.subscribe(cmd_in_topic, VelocityCommand, depth=4)
+        self.pose_in = self.subscribe(pose_topic, PoseEstimate)
+        self.cspace = CSpaceInput(self, cspace_topics)  # full maps and their tiles
+        self.cmd_out = self.advertise(cmd_topic, VelocityCommand)
+        self.status_out = self.advertise(status_topic, Status, latched=True)
         self.stops = 0
         self.spin_only = 0
         self._state = ""
@@ -192,26 +175,19 @@ class CollisionGuard(Node):
         spin = pose.spin if math.isfinite(pose.spin) else 0.0
         return self.base.sweep((pose.x, pose.y, pose.psi), speed, spin, command,
                                p.hold_s if hold_s is None else hold_s, p.max_rollout_s,
-                               grid.resolution_m / 2, self.checker.circumscribed_radius_m)
+                               grid.resolution_m / 2, self.policy.circumscribed_radius_m)
 
     def first_hit(self, grid: CSpaceGrid, pose, command: tuple[float, float]) -> float:
         """Poses of the sweep (each ``resolution / 2`` of motion) before it first meets an
-        obstacle; inf if it never does. Closer than its padding to an obstacle already
-        (the map moved, or the estimate), the robot keeps the clearance it has: the sweep
-        is tested with the most padding (in ``PADDING_STEPS``) that fits where it is. A
-        robot whose bare body touches (pushed) gets inf for a way out: held ``escape_s``,
-        the command gets it clear and keeps it clear; 0 for anything else."""
+        obstacle; inf if it never does. The sweep starts where the robot is, so the footprint
+        policy's escape rule applies: closer than its padding to an obstacle already (the map
+        moved, or the estimate), the robot keeps the clearance it has; one whose bare body
+        touches (pushed) may take a way out, judged on the command held ``escape_s``."""
         poses = self.sweep(grid, pose, command)
-        for checker in self.checkers:
-            hits = checker.hits(grid, poses, first_only=True)
-            if not hits[0]:  # the whole footprint is tested at the first pose
-                return float(np.argmax(hits)) if hits.any() else math.inf
-        bare = self.checkers[-1]
-        poses = self.sweep(grid, pose, command, self.params.escape_s)
-        hits = bare.hits(grid, poses)
-        clear = int(np.argmin(hits))
-        out = not hits[clear:].any() and not bare.hits(grid, poses[-1:])[0]
-        return math.inf if out else 0.0
+        if self.policy.fitting_level(grid, poses[0]) is None:
+            poses = self.sweep(grid, pose, command, self.params.escape_s)
+        hits = self.policy.hits(grid, poses, first_only=True, from_robot=True)
+        return float(np.argmax(hits)) if hits.any() else math.inf
 
     def guard(self, command: VelocityCommand, pose, grid: CSpaceGrid | None
               ) -> tuple[VelocityCommand, str]:
@@ -236,7 +212,7 @@ class CollisionGuard(Node):
         pose = self.pose_in.latest()
         if pose is not None and not pose.is_finite:
             pose = None
-        grid = self.fusion(sub.latest() for sub in self.maps_in)
+        grid = self.cspace.grid()
         for command in self.cmd_in.take():
             out, why = self.guard(command, pose, grid)
             if why == "stop":

@@ -12,11 +12,13 @@ with the MPC run under the same limits.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+
+from optctl.core.geometry import to_local, wrap_angle
+from optctl.core.robot import Limits
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,9 +37,11 @@ class ControlLimits:
 
     @classmethod
     def from_robot(cls, robot, dt_s: float, reverse_speed_mps: float = 0.0) -> ControlLimits:
-        return cls(robot.max_speed_mps, -reverse_speed_mps, robot.max_spin_radps,
-                   robot.max_accel_mps2, robot.max_decel_mps2, robot.max_spin_accel_radps2,
-                   robot.max_wheel_speed_mps, robot.track_width_m, dt_s)
+        """The profile's :class:`Limits`, a command period and the reverse speed allowed."""
+        lim = Limits.from_robot(robot)
+        return cls(lim.max_speed_mps, -reverse_speed_mps, lim.max_spin_radps,
+                   lim.max_accel_mps2, lim.max_decel_mps2, lim.max_spin_accel_radps2,
+                   lim.max_wheel_speed_mps, lim.track_width_m, dt_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,15 +95,10 @@ class Controller(Protocol):
         """Forget warm-start state (a new path, a restart)."""
 
 
-def wrap(angle: float) -> float:
-    return (angle + math.pi) % (2 * math.pi) - math.pi
-
-
 def path_errors(pose: Pose, ref: Reference) -> tuple[float, float, float]:
     """(e_s, e_d, e_psi) of ``pose`` in the frame of the desired pose."""
-    c, s = math.cos(ref.psi), math.sin(ref.psi)
-    dx, dy = pose.x - ref.x, pose.y - ref.y
-    return c * dx + s * dy, -s * dx + c * dy, wrap(pose.psi - ref.psi)
+    e_s, e_d = to_local(ref.x, ref.y, ref.psi, pose.x, pose.y)
+    return e_s, e_d, wrap_angle(pose.psi - ref.psi)
 
 
 def saturate(speed: float, spin: float, last: tuple[float, float],
@@ -157,7 +156,7 @@ class LinearLaw:
             bound = self.max_heading_correction_rad
             correction = min(max(-(self.k_d / self.k_psi) * e_d, -bound), bound)
             gain_speed = max(abs(speed), self.min_gain_speed_mps)
-            spin = w_ref + self.k_psi * gain_speed * wrap(correction - e_psi)
+            spin = w_ref + self.k_psi * gain_speed * wrap_angle(correction - e_psi)
         speed, spin = saturate(speed, spin, last, self.limits)
         return Command(speed, spin, self.name)
 
@@ -187,9 +186,7 @@ class PurePursuit:
             return Command(out.speed, out.spin, self.name)
         e_s, _, _ = path_errors(pose, ref)
         speed = float(ref.speed[0]) - self.following_gain * e_s
-        c, s = math.cos(pose.psi), math.sin(pose.psi)
-        dx, dy = ref.carrot[0] - pose.x, ref.carrot[1] - pose.y
-        x_c, y_c = c * dx + s * dy, -s * dx + c * dy
+        x_c, y_c = to_local(pose.x, pose.y, pose.psi, ref.carrot[0], ref.carrot[1])
         d2 = x_c * x_c + y_c * y_c
         curvature = 2.0 * y_c / d2 if d2 > 1e-9 else 0.0
         speed, spin = saturate(speed, speed * curvature, last, self.limits)

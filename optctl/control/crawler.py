@@ -116,9 +116,9 @@ class PathCrawler(Node):
         super().__init__(name, params.rate_hz)
         self.params = params
         self.profile = profile
-        self.path_in = self.subscribe(path_topic, depth=4)
-        self.speed_in = self.subscribe(speed_topic)
-        self.state_out = self.advertise(state_topic)
+        self.path_in = self.subscribe(path_topic, PathList, depth=4)
+        self.speed_in = self.subscribe(speed_topic, SpeedNominal)
+        self.state_out = self.advertise(state_topic, CrawlerState)
         self.core = Crawler(params.snap_tolerance)
         self.rejected = {"path": 0, "empty_path": 0, "speed": 0, "time": 0}
         self.last_error = ""

@@ -19,7 +19,9 @@ Hessian into OSQP's matrix data in place (``update(Px=..., q=..., l=..., u=...)`
 constraint matrix is fixed), warm-starts from the last solution and solves. Limits: speed,
 spin, their rates and both wheel speeds |v ± w·track/2|. When OSQP fails, reports
 infeasibility or runs over its time budget, Newman's law steers instead and the reason is
-counted in :attr:`MpcController.fallbacks`.
+counted in :attr:`MpcController.fallbacks`. :meth:`MpcController.set_solve_hook` is the one
+documented way to make a solve fail on purpose (fault injection, tests): the hook runs where
+OSQP would solve and may return a :class:`SolveStatus` failure in its place.
 """
 
 from __future__ import annotations
@@ -33,7 +35,9 @@ import shutil
 import subprocess
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 
 import casadi as ca
@@ -53,6 +57,20 @@ from optctl.control.control_laws import (
 
 NX, NU = 5, 2
 log = logging.getLogger("optctl.control.mpc")
+
+
+class SolveStatus(Enum):
+    """How one MPC solve ended; the failures are the keys of ``MpcController.fallbacks``."""
+
+    SOLVED = "solved"
+    FAILED = "solver_failed"  # no usable solution (iteration limit, NaN, ...)
+    INFEASIBLE = "infeasible"
+    OVER_BUDGET = "over_budget"  # OSQP's time limit or the step's time budget
+
+
+#: a solve hook: called where OSQP would solve; a failure status replaces the solve,
+#: None lets OSQP solve
+SolveHook = Callable[[], "SolveStatus | None"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -179,8 +197,10 @@ class MpcController:
     def __post_init__(self):
         n = self.horizon
         self.fallback = self.fallback or LinearLaw(self.limits)
-        self.fallbacks = {"solver_failed": 0, "infeasible": 0, "over_budget": 0}
+        self.fallbacks = {s.value: 0 for s in SolveStatus if s is not SolveStatus.SOLVED}
         self.solves = 0
+        self.last_status: SolveStatus | None = None
+        self._solve_hook: SolveHook | None = None
         self._function = horizon_function(n, self.dt_s, self.lag_s)
         buffer, self._evaluate = self._function.buffer()
         # casadi is column-major: an (r, c) casadi matrix is a C-ordered (c, r) array
@@ -328,10 +348,15 @@ class MpcController:
         self.solver.update(Px=hessian.take(self._triu_flat), q=gradient, l=lower, u=upper)
         if self._warm is not None:
             self.solver.warm_start(x=self._warm[0], y=self._warm[1])
-        result = self.solver.solve(raise_error=False)
+        forced = self._solve_hook() if self._solve_hook is not None else None
+        if forced is not None and forced is not SolveStatus.SOLVED:
+            result, reason = None, forced.value
+        else:
+            result = self.solver.solve(raise_error=False)
+            reason = self._failure(result.info.status_val, result.x,
+                                   time.perf_counter() - start)
         self.solves += 1
-        reason = self._failure(result.info.status_val, result.x,
-                               time.perf_counter() - start)
+        self.last_status = SolveStatus.SOLVED if reason is None else SolveStatus(reason)
         if reason is not None:
             self.fallbacks[reason] += 1
             self.reset()
@@ -354,6 +379,13 @@ class MpcController:
         if status not in self._solved or z is None or not np.all(np.isfinite(z)):
             return "solver_failed"
         return None
+
+    def set_solve_hook(self, hook: SolveHook | None) -> None:
+        """Install ``hook`` (None removes it): called at every step just before OSQP would
+        solve (the QP already updated and warm-started); when it returns a failure status
+        the solve is skipped and the step falls back exactly as on that failure, counted in
+        :attr:`fallbacks`."""
+        self._solve_hook = hook
 
     def reset(self) -> None:
         self._x_bar = self._u_bar = self._warm = None

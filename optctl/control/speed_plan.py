@@ -21,7 +21,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import toppra
@@ -29,43 +29,10 @@ import toppra.algorithm
 import toppra.constraint
 
 from optctl.core.messages import PathSegment, SegType
+from optctl.core.robot import Limits
 
 #: names of the limit that caps a segment's speed, as reported by ``optctl profile``
 SPEED, SPIN, LATERAL, WHEEL = "speed", "spin", "lateral_accel", "wheel_speed"
-
-
-@dataclass(frozen=True, slots=True)
-class Limits:
-    """The robot-wide limits a profile obeys (besides each segment's own)."""
-
-    track_width_m: float
-    max_speed_mps: float
-    max_spin_radps: float
-    max_accel_mps2: float
-    max_decel_mps2: float
-    max_spin_accel_radps2: float
-    max_lateral_accel_mps2: float
-    max_wheel_speed_mps: float
-    max_jerk_mps3: float
-
-    @classmethod
-    def from_robot(cls, robot) -> Limits:
-        """From a :class:`optctl.params.RobotProfile`."""
-        return cls(robot.track_width_m, robot.max_speed_mps, robot.max_spin_radps,
-                   robot.max_accel_mps2, robot.max_decel_mps2, robot.max_spin_accel_radps2,
-                   robot.max_lateral_accel_mps2, robot.max_wheel_speed_mps,
-                   robot.max_jerk_mps3)
-
-    def scaled(self, fraction: float) -> Limits:
-        """Accelerations (linear and spin) times ``fraction``; speeds and jerk kept."""
-        return replace(self, max_accel_mps2=self.max_accel_mps2 * fraction,
-                       max_decel_mps2=self.max_decel_mps2 * fraction,
-                       max_spin_accel_radps2=self.max_spin_accel_radps2 * fraction)
-
-    @property
-    def spin_jerk_radps3(self) -> float:
-        """Spin jerk with the same ramp time (accel / jerk) as the forward motion."""
-        return self.max_jerk_mps3 * self.max_spin_accel_radps2 / self.max_accel_mps2
 
 
 def speed_cap(seg: PathSegment, limits: Limits, curvature_limits: bool = True
@@ -107,8 +74,17 @@ class Motion:
     _knot_list: list = field(init=False, repr=False, compare=False)
     _speed_list: list = field(init=False, repr=False, compare=False)
     _cap_list: list = field(init=False, repr=False, compare=False)
+    _rest_speed: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
+        # the knot speeds of the same motion planned to rest at its end: the backward pass
+        # from rest is, to the bit, the minimum of this one and pure braking into the end
+        # (min commutes with the rounded squares, sums and square roots, all monotone)
+        length = np.diff(self.knots)
+        brake = [0.0] * len(self.knots)
+        for i in range(len(length) - 1, -1, -1):
+            brake[i] = math.sqrt(brake[i + 1] * brake[i + 1] + 2 * self.decel[i] * length[i])
+        object.__setattr__(self, "_rest_speed", np.minimum(self.knot_speed, np.array(brake)))
         # plain-float copies for the online profiler's scalar look-ups
         object.__setattr__(self, "_knot_list", self.knots.tolist())
         object.__setattr__(self, "_speed_list", self.knot_speed.tolist())
@@ -123,15 +99,20 @@ class Motion:
     def segment_count(self) -> int:
         return len(self.cap)
 
-    def speed_at(self, s) -> np.ndarray:
-        """Profile speed at local positions ``s`` (vectorised, clamped to the motion)."""
+    def speed_at(self, s, to_rest: bool = False) -> np.ndarray:
+        """Profile speed at local positions ``s`` (vectorised, clamped to the motion).
+
+        ``to_rest``: the speed of the profile planned to rest at the motion's end (as
+        ``plan(..., rest_at_end=True)`` gives it, to the bit) even if this one was not.
+        """
         s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
         i = np.clip(np.searchsorted(self.knots, s, side="right") - 1, 0, self.segment_count - 1)
         x = s - self.knots[i]
         rest = self.knots[i + 1] - s
+        knot_speed = self._rest_speed if to_rest else self.knot_speed
         v2 = np.minimum(self.cap[i] ** 2, np.minimum(
-            self.knot_speed[i] ** 2 + 2 * self.accel[i] * x,
-            self.knot_speed[i + 1] ** 2 + 2 * self.decel[i] * rest))
+            knot_speed[i] ** 2 + 2 * self.accel[i] * x,
+            knot_speed[i + 1] ** 2 + 2 * self.decel[i] * rest))
         return np.sqrt(np.maximum(v2, 0.0))
 
     def segment_at(self, s: float) -> int:

@@ -16,7 +16,7 @@ is seen within one tile period, not one full-map period. When the path is blocke
 target moves to ``margin`` before the first blocked pose; when that is already behind, it
 brakes as hard as the limits allow. When the path clears, the target goes back to the end.
 A new path restarts from the current speed and acceleration. The profile uses
-``authority_fraction`` of the robot's acceleration limits, so the steering controller (whose
+``robot.authority_fraction`` of the robot's acceleration limits, so the steering controller (whose
 commands obey the full limits) can still catch up with a lagging robot.
 
 A watchdog (:mod:`optctl.watchdog`) knows the age of every input: no valid pose for
@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import ruckig
@@ -41,8 +41,10 @@ from optctl.core.config import param
 from optctl.core.messages import (
     CrawlerState,
     CSpaceGrid,
+    LaserScan,
     PathList,
     PathSegment,
+    PoseEstimate,
     SegType,
     SpeedNominal,
     Status,
@@ -50,9 +52,9 @@ from optctl.core.messages import (
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
 from optctl.core.watchdog import Watchdog
-from perception.fusion import MapFusion
+from perception.cspace_input import CSPACE_TOPICS, CSpaceInput
 from planning import segments as geometry
-from planning.footprint import FootprintChecker
+from planning.footprint import FootprintPolicy
 
 
 @dataclass(frozen=True)
@@ -63,14 +65,7 @@ class SpeedProfilerParams:
                                          "pose whose footprint is blocked")
     lookahead_extra_m: float = param(0.5, lo=0.0, hi=100.0,
                                      doc="look ahead braking distance + margin + this")
-    blocked_cost: int = param(100, lo=1, hi=100, doc="C-space cost under the footprint "
-                                                     "that blocks the path")
-    unknown_cost: int = param(0, lo=0, hi=100, doc="cost of unknown cells (0: free)")
     status_every: int = param(10, lo=1, hi=100000, doc="publish status every N steps")
-    authority_fraction: float = param(0.9, lo=0.1, hi=1.0,
-                                      doc="share of the robot's acceleration limits the "
-                                          "profile uses; the rest is the steering "
-                                          "controller's room to correct errors")
     pose_timeout_s: float = param(0.1, lo=0.001, hi=10.0,
                                   doc="watchdog: no valid pose for this long schedules a "
                                       "controlled stop (state stale_pose)")
@@ -82,16 +77,9 @@ class SpeedProfilerParams:
     state_timeout_s: float = param(0.1, lo=0.001, hi=10.0,
                                    doc="watchdog: no crawler state (the path being "
                                        "executed) for this long: stop")
-    max_following_error_m: float = param(1.0, lo=0.01, hi=100.0,
-                                         doc="the desired pose is braked to rest while the "
-                                             "robot is further than this from it (held by "
-                                             "the collision guard, stalled, pushed)")
     min_valid_beams: float = param(0.5, lo=0.0, hi=1.0,
                                    doc="a scan with a smaller share of non-NaN ranges "
                                        "does not count as fresh")
-
-
-CSPACE_TOPICS = ("cspace/lidar", "cspace/sonar", "cspace/vision")
 
 
 class SpeedFollower:
@@ -194,13 +182,12 @@ class SpeedFollower:
 class PathChecker:
     """First blocked place along a stretch of path, with the robot's real footprint.
 
-    The check is the planner's own (:class:`planning.footprint.FootprintChecker`), so the
+    The check is the planner's own (:class:`planning.footprint.FootprintPolicy`), so the
     profiler never stops for a place the planner considers free, or the reverse.
     """
 
-    def __init__(self, profile: RobotProfile, blocked_cost: int, unknown_cost: int):
-        self.footprint = FootprintChecker.from_profile(
-            profile, lethal_cost=blocked_cost, unknown_is_free=unknown_cost < blocked_cost)
+    def __init__(self, policy: FootprintPolicy):
+        self.footprint = policy
         self.radius = self.footprint.circumscribed_radius_m
 
     def first_blocked(self, grid: CSpaceGrid, segments: Sequence[PathSegment],
@@ -234,22 +221,23 @@ class SpeedProfiler(Node):
                  cspace_topics: Sequence[str] = CSPACE_TOPICS,
                  speed_topic: str = "speed_nominal",
                  status_topic: str = "speed_profiler/status", name: str = "speed_profiler",
-                 pose_topic: str = "pose_actual", scan_topic: str = "scan"):
+                 pose_topic: str = "pose_actual", scan_topic: str = "scan",
+                 policy: FootprintPolicy | None = None, preview_steps: int = 20,
+                 preview_dt_s: float = 0.05):
+        """``preview_steps``/``preview_dt_s``: the speed schedule ahead that ``speed_nominal``
+        carries (the steering MPC's horizon and step; the registry passes steering's)."""
         super().__init__(name, params.rate_hz)
         self.params = params
         self.profile = profile
-        self.limits = Limits.from_robot(profile).scaled(params.authority_fraction)
-        self.state_in = self.subscribe(state_topic)
-        self.path_in = self.subscribe(path_topic, depth=4)
-        self.maps_in = [self.subscribe(t) for t in cspace_topics]
-        self.tiles_in = [self.subscribe(t + "/updates", depth=256) for t in cspace_topics]
-        self._maps: list[CSpaceGrid | None] = [None] * len(self.maps_in)
-        self._full: list[CSpaceGrid | None] = [None] * len(self.maps_in)
-        self.fusion = MapFusion(unknown_cost=-1)
-        self.speed_out = self.advertise(speed_topic)
-        self.status_out = self.advertise(status_topic)
+        self.limits = Limits.planned(profile)
+        self.state_in = self.subscribe(state_topic, CrawlerState)
+        self.path_in = self.subscribe(path_topic, PathList, depth=4)
+        self.cspace = CSpaceInput(self, cspace_topics)  # full maps and their tiles
+        self.maps_in = self.cspace.maps_in
+        self.speed_out = self.advertise(speed_topic, SpeedNominal)
+        self.status_out = self.advertise(status_topic, Status)
         self.follower = SpeedFollower(self.limits, 1.0 / params.rate_hz)
-        self.checker = PathChecker(profile, params.blocked_cost, params.unknown_cost)
+        self.checker = PathChecker(policy if policy is not None else FootprintPolicy(profile))
         self.path_id = -1
         self.rejected = {"path": 0, "empty_path": 0, "state": 0}
         self.stops = 0
@@ -258,15 +246,17 @@ class SpeedProfiler(Node):
         self.last_error = ""
         self._steps = 0
         self.watchdog = Watchdog()
-        self.pose_in = self.subscribe(pose_topic)
+        self.pose_in = self.subscribe(pose_topic, PoseEstimate)
         self.watchdog.watch("pose", self.pose_in, params.pose_timeout_s,
                             lambda m: m.is_finite)
-        self.watchdog.watch("scan", self.subscribe(scan_topic), params.scan_timeout_s,
+        self.watchdog.watch("scan", self.subscribe(scan_topic, LaserScan), params.scan_timeout_s,
                             self._usable_scan)
         self.watchdog.watch("state", self.state_in, params.state_timeout_s)
         for topic, sub in zip(cspace_topics, self.maps_in, strict=True):
             self.watchdog.watch("map_" + topic.rsplit("/", 1)[-1], sub, params.map_timeout_s)
         self.stale: str | None = None
+        self.preview_dt_s = preview_dt_s
+        self._preview_t = preview_dt_s * np.arange(preview_steps)
 
     def _usable_scan(self, scan) -> bool:
         n = len(scan.ranges)
@@ -298,19 +288,49 @@ class SpeedProfiler(Node):
         speed, accel = self.follower.step(motion, position, stop_at)
         reason = (f"stale_{stale}" if stale else "obstacle" if self.blocked
                   else "robot_behind" if behind else "done" if state.done else "")
-        self.speed_out.publish(SpeedNominal(now, self.path_id, speed, accel, reason))
+        self.speed_out.publish(SpeedNominal(now, self.path_id, speed, accel, reason,
+                                            self.preview_dt_s, self._preview(state, speed,
+                                                                             accel)))
         self._steps += 1
         if changed or self._steps % self.params.status_every == 0:
             self._publish_status(now, state)
 
+    def _preview(self, state: CrawlerState, speed: float, accel: float) -> tuple[float, ...]:
+        """The speed ahead from ``state``, every ``preview_dt_s``: extrapolated with the
+        acceleration (once stopped it stays stopped; zero when the crawler is done), capped
+        by the profile braking to rest at the motion's end (spins, the path's end) at the
+        positions the extrapolated speed reaches. Empty while the crawler is on another path.
+        """
+        plan = self.follower.plan
+        if state.path_id != self.path_id or not 0 <= state.seg_index < len(
+                self.follower.segments):
+            return ()
+        if not (math.isfinite(speed) and math.isfinite(accel)):
+            speed, accel = 0.0, 0.0
+        t = self._preview_t
+        v = np.maximum(speed + accel * t, 0.0)
+        if accel < 0:  # once stopped, it stays stopped
+            stop = np.flatnonzero(v == 0.0)
+            if stop.size:
+                v[stop[0]:] = 0.0
+        if state.done:
+            v[:] = 0.0
+        travelled = np.zeros(len(t))
+        np.cumsum(0.5 * (v[1:] + v[:-1]) * self.preview_dt_s, out=travelled[1:])
+        k, offset = plan.motion_of(state.seg_index)
+        v[1:] = np.minimum(v[1:], plan.motions[k].speed_at(
+            offset + state.lseg_des + travelled[1:], to_rest=True))
+        return tuple(v.tolist())
+
     def _robot_behind(self, state: CrawlerState) -> bool:
-        """Is the robot further from the desired pose than it may fall behind? (Held by
-        the collision guard, stalled or pushed: the desired pose must not run away.)"""
+        """Is the robot further from the desired pose than it may fall behind
+        (``robot.max_following_error_m``)? (Held by the collision guard, stalled or pushed:
+        the desired pose must not run away.)"""
         pose = self.pose_in.latest()
         if pose is None or not pose.is_finite:
             return False
         return math.hypot(pose.x - state.x_des, pose.y - state.y_des) > \
-            self.params.max_following_error_m
+            self.profile.max_following_error_m
 
     def _locate(self, state: CrawlerState) -> tuple[int, float] | None:
         if not all(math.isfinite(v) for v in (state.lseg_des, state.x_des, state.y_des,
@@ -325,30 +345,8 @@ class SpeedProfiler(Node):
                                              state.psi_des)
         return self.follower.locate(index, s)
 
-    def _current_maps(self) -> list[CSpaceGrid | None]:
-        """Each source's newest full map with the tiles sent since applied."""
-        for i, (full_in, tiles_in) in enumerate(zip(self.maps_in, self.tiles_in, strict=True)):
-            full: CSpaceGrid | None = full_in.latest()
-            tiles = tiles_in.take()
-            if full is None:
-                continue
-            current = self._maps[i]
-            if full is not self._full[i]:  # a new full map replaces the patched one
-                self._full[i] = current = full
-            tiles = [t for t in tiles if t.stamp >= full.stamp]
-            if tiles:
-                cells = np.array(current.cells)
-                h, w = cells.shape
-                for tile in tiles:
-                    th, tw = tile.cells.shape
-                    if 0 <= tile.row <= h - th and 0 <= tile.col <= w - tw:
-                        cells[tile.row:tile.row + th, tile.col:tile.col + tw] = tile.cells
-                current = replace(current, stamp=max(t.stamp for t in tiles), cells=cells)
-            self._maps[i] = current
-        return self._maps
-
     def _check_maps(self, motion: int, position: float) -> float | None:
-        grid = self.fusion(self._current_maps())
+        grid = self.cspace.grid()
         if grid is None:
             return None
         f = self.follower

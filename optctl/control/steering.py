@@ -3,7 +3,9 @@
 
 It also reads ``path_list`` so the reference over the horizon sees curvature changes and
 spins coming (the crawler state alone only knows the present segment): the reference speed
-is ``speed_nominal`` extrapolated with its acceleration, the reference spin is the path's
+is the schedule ``speed_nominal`` carries (``preview``: the profiler's speed extrapolated
+with its acceleration and capped by its braking curve, so stops at spins and at the end are
+seen coming; without one, the speed extrapolated uncapped), the reference spin is the path's
 curvature times that speed along the way (the spin rate itself on spins).
 A pose with NaN/inf is counted and skipped; with no valid pose for ``pose_timeout_s``, or
 no ``speed_nominal`` / crawler state for ``input_timeout_s`` (their producer died), the
@@ -29,7 +31,6 @@ from optctl.control.control_laws import (
     saturate,
 )
 from optctl.control.mpc import MpcController, MpcWeights
-from optctl.control.speed_plan import Limits, plan
 from optctl.core.config import param
 from optctl.core.messages import (
     CrawlerState,
@@ -53,9 +54,9 @@ class SteeringParams:
     controller: str = param("mpc", choices=("mpc", "linear", "pure_pursuit"))
     horizon_steps: int = param(20, lo=2, hi=500)
     horizon_dt_s: float = param(0.05, lo=0.001, hi=1.0)
-    actuator_lag_s: float = param(0.1, lo=0.01, hi=5.0, doc="first-order lag the MPC models")
     time_budget_ms: float = param(10.0, lo=0.0, hi=1000.0, open_lo=True,
-                                  doc="an MPC step over this falls back to the linear law")
+                                  doc="an MPC step over this falls back to the linear law "
+                                      "(on simulated time: SIMULATED_TIME_BUDGET_MS)")
     max_iterations: int = param(400, lo=1, hi=100000)
     weight_following: float = param(20.0, lo=0.0, hi=1e6)
     weight_lateral: float = param(400.0, lo=0.0, hi=1e6)
@@ -85,14 +86,14 @@ class SteeringParams:
 class PathReference:
     """Turns a crawler state and nominal speed into a :class:`Reference` on one path.
 
-    The extrapolated speed is capped by the path's braking curve (``profile.plan`` with the
-    profiler's limits), so the horizon sees a stop at a spin or at the end coming before
-    ``speed_nominal`` starts to fall, and the MPC does not speed up into it.
+    The speed over the horizon is the profiler's ``preview`` (capped by the path's braking
+    curve, so the horizon sees a stop at a spin or at the end coming before ``speed_nominal``
+    starts to fall, and the MPC does not speed up into it); the path gives where that speed
+    takes the reference, and so the curvature, spins and rests along the way.
     """
 
-    def __init__(self, segments: Sequence[PathSegment], limits: Limits):
+    def __init__(self, segments: Sequence[PathSegment]):
         self.segments = tuple(segments)
-        self.plan = plan(self.segments, limits, start_speed=None)
         lengths = np.array([s.length for s in self.segments])
         self.starts = np.concatenate([[0.0], np.cumsum(lengths)])
         self.kappa = np.array([s.curvature for s in self.segments])
@@ -100,24 +101,26 @@ class PathReference:
         self._times: dict[tuple[int, float], np.ndarray] = {}  # dt·k over a horizon
 
     def build(self, state: CrawlerState, speed: float, accel: float, horizon: int,
-              dt_s: float, lookahead_m: float) -> Reference:
-        t = self._times.get((horizon, dt_s))
-        if t is None:
-            t = self._times[horizon, dt_s] = dt_s * np.arange(horizon)
-        v = np.maximum(speed + accel * t, 0.0)
-        if accel < 0:  # once stopped, it stays stopped
-            stop = np.flatnonzero(v == 0.0)
-            if stop.size:
-                v[stop[0]:] = 0.0
-        if state.done:
-            v[:] = 0.0
+              dt_s: float, lookahead_m: float, preview: Sequence[float] = ()) -> Reference:
+        """``preview``: the speed schedule over the horizon (``SpeedNominal.preview``, of
+        ``horizon`` samples ``dt_s`` apart); without it, ``speed`` extrapolated with
+        ``accel``, uncapped."""
+        if len(preview) == horizon:
+            v = np.array(preview, dtype=float)
+        else:
+            t = self._times.get((horizon, dt_s))
+            if t is None:
+                t = self._times[horizon, dt_s] = dt_s * np.arange(horizon)
+            v = np.maximum(speed + accel * t, 0.0)
+            if accel < 0:  # once stopped, it stays stopped
+                stop = np.flatnonzero(v == 0.0)
+                if stop.size:
+                    v[stop[0]:] = 0.0
+            if state.done:
+                v[:] = 0.0
         i = state.seg_index
         on_spin = bool(self.is_spin[i])
         travelled = np.zeros(horizon)
-        np.cumsum(0.5 * (v[1:] + v[:-1]) * dt_s, out=travelled[1:])
-        k, offset = self.plan.motion_of(i)
-        v[1:] = np.minimum(v[1:], self.plan.motions[k].speed_at(
-            offset + state.lseg_des + travelled[1:]))
         np.cumsum(0.5 * (v[1:] + v[:-1]) * dt_s, out=travelled[1:])
         s = self.starts[i] + state.lseg_des + travelled
         j = np.searchsorted(self.starts, s, side="right") - 1
@@ -155,8 +158,15 @@ class PathReference:
             s = 0.0
 
 
-def make_controller(params: SteeringParams, profile: RobotProfile) -> Controller:
-    """The controller ``params.controller`` names, with its limits and gains."""
+#: the MPC's budget on simulated time, which stands still while a node computes: a
+#: wall-clock budget would make a run depend on the machine's load (the iteration cap stays)
+SIMULATED_TIME_BUDGET_MS = 1000.0
+
+
+def make_controller(params: SteeringParams, profile: RobotProfile,
+                    simulated_time: bool = False) -> Controller:
+    """The controller ``params.controller`` names, with its limits and gains; the MPC models
+    the robot's ``actuator_lag_s``."""
     limits = ControlLimits.from_robot(profile, 1.0 / params.rate_hz, params.reverse_speed_mps)
     law = LinearLaw(limits, params.linear_length_m, params.following_gain, params.spin_gain,
                     params.max_heading_correction_rad)
@@ -169,34 +179,36 @@ def make_controller(params: SteeringParams, profile: RobotProfile) -> Controller
                          params.weight_heading, params.weight_terminal_factor,
                          params.weight_speed, params.weight_spin, params.weight_speed_rate,
                          params.weight_spin_rate)
+    budget_ms = SIMULATED_TIME_BUDGET_MS if simulated_time else params.time_budget_ms
     return MpcController(limits, params.horizon_steps, params.horizon_dt_s,
-                         params.actuator_lag_s, weights, params.time_budget_ms / 1e3,
+                         profile.actuator_lag_s, weights, budget_ms / 1e3,
                          params.max_iterations, law)
 
 
 class Steering(Node):
-    """The steering node at ``rate_hz``; publishes ``cmd_vel`` and ``steering/status``."""
+    """The steering node at ``rate_hz``; publishes ``cmd_vel`` and ``steering/status``.
+
+    ``simulated_time``: the node runs on the simulated clock (see
+    ``SIMULATED_TIME_BUDGET_MS``)."""
 
     def __init__(self, params: SteeringParams, profile: RobotProfile, *,
                  pose_topic: str = "pose_actual", state_topic: str = "crawler_des_state",
                  speed_topic: str = "speed_nominal", path_topic: str = "path_list",
                  cmd_topic: str = "cmd_vel", status_topic: str = "steering/status",
                  name: str = "steering", controller: Controller | None = None,
-                 profile_fraction: float = 0.9):
+                 simulated_time: bool = False):
         super().__init__(name, params.rate_hz)
         self.params = params
         self.profile = profile
-        self.pose_in = self.subscribe(pose_topic, depth=4)
-        self.state_in = self.subscribe(state_topic)
-        self.speed_in = self.subscribe(speed_topic)
-        self.path_in = self.subscribe(path_topic, depth=4)
-        self.cmd_out = self.advertise(cmd_topic)
-        self.status_out = self.advertise(status_topic)
-        self.controller = controller or make_controller(params, profile)
+        self.pose_in = self.subscribe(pose_topic, PoseEstimate, depth=4)
+        self.state_in = self.subscribe(state_topic, CrawlerState)
+        self.speed_in = self.subscribe(speed_topic, SpeedNominal)
+        self.path_in = self.subscribe(path_topic, PathList, depth=4)
+        self.cmd_out = self.advertise(cmd_topic, VelocityCommand)
+        self.status_out = self.advertise(status_topic, Status)
+        self.controller = controller or make_controller(params, profile, simulated_time)
         self.limits = ControlLimits.from_robot(profile, 1.0 / params.rate_hz,
                                                params.reverse_speed_mps)
-        # the braking curve the speed profiler follows (its ``authority_fraction``)
-        self.preview_limits = Limits.from_robot(profile).scaled(profile_fraction)
         self.reference: PathReference | None = None
         self.path_id = -1
         self.pose: PoseEstimate | None = None
@@ -204,6 +216,7 @@ class Steering(Node):
         self.last_command: Command | None = None
         self.rejected = {"pose": 0, "path": 0, "empty_path": 0}
         self.stale_stops = 0
+        self.unpreviewed = 0  # horizons built without the profiler's speed schedule
         self._steps = 0
         self.watchdog = Watchdog()
         self.watchdog.watch("speed", self.speed_in, params.input_timeout_s)
@@ -230,10 +243,17 @@ class Steering(Node):
         else:
             nominal: SpeedNominal | None = self.speed_in.latest()
             v, a = (nominal.speed, nominal.accel) if nominal is not None else (0.0, 0.0)
+            preview = ()
             if not (math.isfinite(v) and math.isfinite(a)):
                 v, a = 0.0, 0.0
+            elif nominal is not None and nominal.path_id == state.path_id and \
+                    nominal.preview_dt_s == self.params.horizon_dt_s:
+                preview = nominal.preview
+            if len(preview) != self.params.horizon_steps:
+                self.unpreviewed += 1
             ref = self.reference.build(state, v, a, self.params.horizon_steps,
-                                       self.params.horizon_dt_s, self.params.lookahead_m)
+                                       self.params.horizon_dt_s, self.params.lookahead_m,
+                                       preview)
             p = self.pose
             command = self.controller.command(Pose(p.x, p.y, p.psi, p.speed, p.spin), ref,
                                               self.last)
@@ -249,7 +269,7 @@ class Steering(Node):
         if segments is None:
             self.rejected[reason] += 1
             return
-        self.reference = PathReference(segments, self.preview_limits)
+        self.reference = PathReference(segments)
         self.path_id = message.path_id
         self.controller.reset()
 
@@ -262,7 +282,7 @@ class Steering(Node):
         detail = f"{self.controller.name}: {c.source}, {c.solve_ms:.3f} ms" if c else ""
         counters = tuple(sorted(self.rejected.items())) + tuple(
             (f"fallback_{k}", v) for k, v in sorted(self.fallbacks.items())) + (
-            ("stale_stops", self.stale_stops),
+            ("stale_stops", self.stale_stops), ("unpreviewed", self.unpreviewed),
             ("solves", getattr(self.controller, "solves", 0)))
         self.status_out.publish(Status(now, self.name, c.source if c else "idle", detail,
                                        counters))

@@ -19,6 +19,29 @@ import yaml
 
 from optctl.core.errors import UserError
 
+#: keys that have moved: old dotted key -> its new dotted key. A file that still sets an old
+#: key is refused with a message naming the new place (rather than "unknown key"); any
+#: change that moves a key adds its line here.
+MOVED_KEYS: dict[str, str] = {
+    "planner.lethal_cost": "footprint.lethal_cost",
+    "planner.unknown_is_free": "footprint.unknown_cost",
+    "speed_profiler.blocked_cost": "footprint.lethal_cost",
+    "speed_profiler.unknown_cost": "footprint.unknown_cost",
+    # every physical fact once: the robot profile and the map frame's datum
+    "sim.actuator_lag_s": "robot.actuator_lag_s",
+    "steering.actuator_lag_s": "robot.actuator_lag_s",
+    "collision_guard.actuator_lag_s": "robot.actuator_lag_s",
+    "speed_profiler.authority_fraction": "robot.authority_fraction",
+    "speed_profiler.max_following_error_m": "robot.max_following_error_m",
+    "planner.behind_replan_m": "robot.max_following_error_m",
+    "sim.gps.datum_latitude_deg": "datum.latitude_deg",
+    "sim.gps.datum_longitude_deg": "datum.longitude_deg",
+    "pose_estimator.datum_latitude_deg": "datum.latitude_deg",
+    "pose_estimator.datum_longitude_deg": "datum.longitude_deg",
+    "goal_publisher.datum_latitude_deg": "datum.latitude_deg",
+    "goal_publisher.datum_longitude_deg": "datum.longitude_deg",
+}
+
 
 class ConfigError(UserError):
     """A configuration value the schema does not accept."""
@@ -82,6 +105,9 @@ class _Reader:
             name = self.scalar(key_node, key or "<top>")
             full = f"{key}.{name}" if key else str(name)
             if name not in fields:
+                if full in MOVED_KEYS:
+                    raise self.error(full, f"this key has moved to {MOVED_KEYS[full]}",
+                                     key_node)
                 known = ", ".join(sorted(fields))
                 raise self.error(full, f"unknown key (known keys: {known})", key_node)
             if name in seen:

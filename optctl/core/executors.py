@@ -102,7 +102,7 @@ class SimExecutor:
                 self._triggered[order] = True
 
             for sub in node.inputs.values():
-                sub._wake = wake
+                sub.set_wake(wake)
                 if len(sub):
                     self._triggered[order] = True
         else:
@@ -208,7 +208,7 @@ class RealTimeExecutor:
         self._wakeups[node.name] = event
         if node.rate_hz is None and not node.blocking:
             for sub in node.inputs.values():
-                sub._wake = event.set
+                sub.set_wake(event.set)
                 if len(sub):
                     event.set()
         return node

@@ -4,16 +4,48 @@ The ``map`` frame is ENU about a datum (x east, y north, REP-103/105), so the si
 converts its true position to latitude/longitude with :func:`enu_to_geodetic` and the pose
 estimator turns fixes back into map metres with :func:`geodetic_to_enu`. The conversion goes
 through Earth-centred coordinates (exact, not a flat-earth approximation), vectorised over
-numpy arrays; a round trip is exact to well below a millimetre.
+numpy arrays; a round trip is exact to well below a millimetre. The datum is one config
+section (:class:`Datum`) that the estimator, the goal publisher and the simulated GPS read.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+from optctl.core.config import param
 
 WGS84_A = 6378137.0  # semi-major axis, m
 WGS84_F = 1.0 / 298.257223563
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)  # first eccentricity squared
+
+
+@dataclass(frozen=True)
+class Datum:
+    """The ``map`` frame's origin on the earth (config section ``datum``): the pose
+    estimator's ENU frame, GPS goals and the simulated GPS's fixes all refer to it.
+
+    Not given (null): a real robot takes its first GPS fix; a simulated world is placed at
+    the simulator's own site (``robot_io.sim.params.SIM_DATUM``), which the run then uses.
+    """
+
+    latitude_deg: float | None = param(None, lo=-90.0, hi=90.0,
+                                       doc="map-frame origin; null: the first GPS fix (a "
+                                           "simulated world: the simulator's site)")
+    longitude_deg: float | None = param(None, lo=-180.0, hi=180.0)
+
+    def __post_init__(self):
+        if (self.latitude_deg is None) != (self.longitude_deg is None):
+            raise ValueError("datum: give both latitude_deg and longitude_deg, or neither "
+                             "(the first fix)")
+
+    @property
+    def point(self) -> tuple[float, float] | None:
+        """(latitude_deg, longitude_deg), or None when not given."""
+        if self.latitude_deg is None or self.longitude_deg is None:
+            return None
+        return self.latitude_deg, self.longitude_deg
 
 
 def geodetic_to_ecef(lat_deg, lon_deg, alt_m=0.0):

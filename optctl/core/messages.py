@@ -11,8 +11,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Annotated
 
 import numpy as np
+
+# Wire widths, where a field is narrower on the wire than Python's int and float (the ROS 2
+# field types ``robot_io.msgdefs`` generates ``optctl_msgs`` from; float is float64, int
+# int32 unless annotated).
+UInt32 = Annotated[int, "uint32"]
+Float32 = Annotated[float, "float32"]
+Float32Array = Annotated[np.ndarray, "float32[]"]
 
 
 def frozen_array(values, dtype=np.float64) -> np.ndarray:
@@ -77,10 +85,10 @@ class PoseGoal:
     """
 
     stamp: float
-    goal_id: int
+    goal_id: UInt32
     alternatives: tuple[Goal, ...]
-    index: int = 0
-    count: int = 1
+    index: UInt32 = 0
+    count: UInt32 = 1
 
     def __post_init__(self):
         if not self.alternatives:
@@ -132,9 +140,9 @@ class SonarPings:
     """
 
     stamp: float
-    ranges: np.ndarray
-    range_min: float
-    range_max: float
+    ranges: Float32Array
+    range_min: Float32
+    range_max: Float32
 
     def __post_init__(self):
         _freeze(self, "ranges", np.float32)
@@ -279,6 +287,24 @@ class CSpaceTile:
         _freeze(self, "cells", np.int8)
 
 
+@dataclass(frozen=True, slots=True)
+class GridTiles:
+    """Changed tiles of a C-space grid, for links where whole maps are too big (WiFi).
+
+    ``reset``: the grid was resized or moved; cells outside the tiles are unknown (-1).
+    The transport's wire form of a ``cspace/*`` grid (never a topic of its own).
+    """
+
+    stamp: float
+    resolution: Float32
+    origin_x: float
+    origin_y: float
+    width: UInt32
+    height: UInt32
+    reset: bool
+    tiles: tuple[CSpaceTile, ...]
+
+
 # --------------------------------------------------------------------------- paths
 
 
@@ -315,9 +341,9 @@ class PathList:
     """``path_list``: the planner's segment list; ``path_id`` changes with every new plan."""
 
     stamp: float
-    path_id: int
+    path_id: UInt32
     segments: tuple[PathSegment, ...]
-    goal_id: int = 0
+    goal_id: UInt32 = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -329,8 +355,8 @@ class CrawlerState:
     """
 
     stamp: float
-    path_id: int
-    seg_index: int
+    path_id: UInt32
+    seg_index: UInt32
     lseg_des: float
     x_des: float
     y_des: float
@@ -344,13 +370,22 @@ class CrawlerState:
 
 @dataclass(frozen=True, slots=True)
 class SpeedNominal:
-    """``speed_nominal``: the profiler's speed along the path (m/s; rad/s on spins)."""
+    """``speed_nominal``: the profiler's speed along the path (m/s; rad/s on spins).
+
+    ``preview`` is the speed schedule ahead, sampled every ``preview_dt_s`` from now (the
+    first sample is ``speed``): the speed extrapolated with ``accel`` and capped by the
+    profile's braking curve from the crawler state the profiler used, so followers (the
+    steering MPC) see stops at spins and at the end coming without planning the profile
+    again. Empty when the crawler is not on this path yet.
+    """
 
     stamp: float
-    path_id: int
+    path_id: UInt32
     speed: float
     accel: float = 0.0
     stop_reason: str = ""
+    preview_dt_s: float = 0.0
+    preview: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)

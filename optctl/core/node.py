@@ -1,7 +1,11 @@
 """The node: a small declared thing that an executor runs (after Drake's systems).
 
-A node's constructor declares its inputs (``self.subscribe``), its outputs
-(``self.advertise``) and its rate (``rate_hz``; None means "step on every message").
+A node's constructor declares its inputs (``self.subscribe(topic, MessageType)``), its
+outputs (``self.advertise(topic, MessageType)``) and its rate (``rate_hz``; None means "step
+on every message"). Ports are typed: an input refuses (and counts, see
+:attr:`Node.rejected_inputs`) a message of another type, so a node's logic never checks
+types; an output raises :class:`TypeError` when its own node publishes the wrong type.
+``object`` declares a port of any type (bridges, bag players).
 ``step(now)`` holds the logic. The executor, not the node, owns threads and clocks, so a
 unit test builds a node, binds it to a :class:`~optctl.bus.Bus`, publishes inputs and calls
 ``step`` directly.
@@ -11,23 +15,31 @@ from __future__ import annotations
 
 from typing import Any
 
-from optctl.core.bus import Bus, Subscription
+from optctl.core.bus import Bus, MessageType, Subscription, type_name
 
 
 class Output:
-    """A declared publication; ``publish`` goes to the bus the node is bound to."""
+    """A declared publication of one message type; ``publish`` goes to the bus the node is
+    bound to."""
 
-    __slots__ = ("topic", "latched", "_bus", "count")
+    __slots__ = ("topic", "type", "latched", "_bus", "count")
 
-    def __init__(self, topic: str, latched: bool):
+    def __init__(self, topic: str, kind: MessageType, latched: bool = False):
         self.topic = topic
+        self.type = kind
         self.latched = latched
         self._bus: Bus | None = None
         self.count = 0
 
+    def bind(self, bus: Bus) -> None:
+        self._bus = bus
+
     def publish(self, message: Any) -> None:
         if self._bus is None:
             raise RuntimeError(f"output {self.topic!r} published before its node was bound")
+        if not isinstance(message, self.type):
+            raise TypeError(f"output {self.topic!r} takes {type_name(self.type)}, not "
+                            f"{type(message).__name__}")
         self.count += 1
         self._bus.publish(self.topic, message)
 
@@ -49,15 +61,25 @@ class Node:
         self.bus: Bus | None = None
 
     # -- declarations (constructor only) --------------------------------------------------
-    def subscribe(self, topic: str, depth: int = 1) -> Subscription:
-        sub = Subscription(topic, depth)
+    def subscribe(self, topic: str, kind: MessageType, depth: int = 1) -> Subscription:
+        """An input taking messages of class ``kind`` (a tuple: any of them)."""
+        sub = Subscription(topic, kind, depth)
         self.inputs[topic] = sub
         return sub
 
-    def advertise(self, topic: str, latched: bool = False) -> Output:
-        out = Output(topic, latched)
+    def advertise(self, topic: str, kind: MessageType, latched: bool = False) -> Output:
+        """An output of messages of class ``kind``; ``latched`` keeps the last for late
+        subscribers."""
+        if not isinstance(kind, (type, tuple)):
+            raise TypeError(f"output {topic!r}: message type must be a class, got {kind!r}")
+        out = Output(topic, kind, latched)
         self.outputs[topic] = out
         return out
+
+    @property
+    def rejected_inputs(self) -> dict[str, int]:
+        """Messages refused per input topic for being of another type (only nonzero)."""
+        return {t: s.rejected for t, s in self.inputs.items() if s.rejected}
 
     # -- wiring ---------------------------------------------------------------------------
     def bind(self, bus: Bus) -> Node:
@@ -65,7 +87,7 @@ class Node:
         for out in self.outputs.values():
             if out.latched:
                 bus.declare_latched(out.topic)
-            out._bus = bus
+            out.bind(bus)
         for sub in self.inputs.values():
             bus.attach(sub)
         return self

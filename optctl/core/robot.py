@@ -1,11 +1,18 @@
-"""The robot profile: body, limits and sensor mounts; every node reads its limits here."""
+"""The robot profile: body, limits and sensor mounts; every node reads its limits here.
+
+Each physical fact is one key: the actuator lag the simulator plays and the MPC and the
+collision guard model, the acceleration share the profile plans with (the rest is the
+steering's), how far the robot may fall behind the desired pose. :class:`Limits` is the one
+derivation of the motion limits from the profile that the controllers and models start from.
+"""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from optctl.core.config import param
+from optctl.core.geometry import point_segment_distance, polygon_edges
 
 
 @dataclass(frozen=True)
@@ -46,6 +53,20 @@ class RobotProfile:
     max_jerk_mps3: float = param(2.0, lo=0.0, hi=200.0, open_lo=True)
     max_lateral_accel_mps2: float = param(0.6, lo=0.0, hi=20.0, open_lo=True)
     max_wheel_speed_mps: float = param(1.2, lo=0.0, hi=20.0, open_lo=True)
+    actuator_lag_s: float = param(0.1, lo=0.01, hi=5.0,
+                                  doc="the wheels' first-order speed lag: the simulator's "
+                                      "truth, what the MPC and the collision guard model")
+    authority_fraction: float = param(0.9, lo=0.1, hi=1.0,
+                                      doc="share of the acceleration limits the speed "
+                                          "profile plans with (and steering previews); the "
+                                          "rest is steering's room to correct errors")
+    max_following_error_m: float = param(1.0, lo=0.01, hi=100.0,
+                                         doc="the robot further than this from the desired "
+                                             "pose has fallen behind (held by the collision "
+                                             "guard, stalled, pushed): the speed profiler "
+                                             "brakes the desired pose to rest and, after "
+                                             "planner.behind_replan_s, the planner plans "
+                                             "again from where the robot is")
     lidar_mount: MountPose = param(default_factory=lambda: MountPose(x=0.45, z=0.4))
     sonar_mounts: tuple[MountPose, ...] = param(default_factory=_sonar_ring)
     camera_mount: MountPose = param(default_factory=lambda: MountPose(x=0.2, z=1.2,
@@ -62,23 +83,57 @@ class RobotProfile:
     @property
     def inscribed_radius_m(self) -> float:
         """Distance from base_link to the nearest footprint edge."""
-        return min(_point_segment_distance((0.0, 0.0), a, b) for a, b in self._edges())
+        return min(point_segment_distance((0.0, 0.0), a, b)
+                   for a, b in polygon_edges(self.footprint))
 
     @property
     def circumscribed_radius_m(self) -> float:
         return max(math.hypot(x, y) for x, y in self.footprint)
 
-    def _edges(self):
-        pts = self.footprint
-        return [(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
 
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """The robot-wide motion limits, read from a :class:`RobotProfile` in one place
+    (:meth:`from_robot`); the speed profile, the controllers and the base models start here."""
 
-def _point_segment_distance(p, a, b) -> float:
-    ax, ay = a
-    bx, by = b
-    dx, dy = bx - ax, by - ay
-    length2 = dx * dx + dy * dy
-    t = 0.0 if length2 == 0 else max(0.0, min(1.0, ((p[0] - ax) * dx + (p[1] - ay) * dy)
-                                              / length2))
-    return math.hypot(p[0] - ax - t * dx, p[1] - ay - t * dy)
+    track_width_m: float
+    max_speed_mps: float
+    max_spin_radps: float
+    max_accel_mps2: float
+    max_decel_mps2: float
+    max_spin_accel_radps2: float
+    max_lateral_accel_mps2: float
+    max_wheel_speed_mps: float
+    max_jerk_mps3: float
+
+    @classmethod
+    def from_robot(cls, robot: RobotProfile) -> Limits:
+        return cls(robot.track_width_m, robot.max_speed_mps, robot.max_spin_radps,
+                   robot.max_accel_mps2, robot.max_decel_mps2, robot.max_spin_accel_radps2,
+                   robot.max_lateral_accel_mps2, robot.max_wheel_speed_mps,
+                   robot.max_jerk_mps3)
+
+    @classmethod
+    def planned(cls, robot: RobotProfile) -> Limits:
+        """What the speed profile plans with: ``robot.authority_fraction`` of the
+        accelerations (steering previews the same braking curve)."""
+        return cls.from_robot(robot).scaled(robot.authority_fraction)
+
+    def scaled(self, fraction: float) -> Limits:
+        """Accelerations (linear and spin) times ``fraction``; speeds and jerk kept."""
+        return replace(self, max_accel_mps2=self.max_accel_mps2 * fraction,
+                       max_decel_mps2=self.max_decel_mps2 * fraction,
+                       max_spin_accel_radps2=self.max_spin_accel_radps2 * fraction)
+
+    @property
+    def spin_jerk_radps3(self) -> float:
+        """Spin jerk with the same ramp time (accel / jerk) as the forward motion."""
+        return self.max_jerk_mps3 * self.max_spin_accel_radps2 / self.max_accel_mps2
+
+    @property
+    def wheel_accel_mps2(self) -> float:
+        """Each wheel's acceleration a base needs to do what these limits allow: the larger
+        of acceleration and deceleration plus what the spin acceleration needs."""
+        return (max(self.max_accel_mps2, self.max_decel_mps2)
+                + self.max_spin_accel_radps2 * (self.track_width_m / 2))
 

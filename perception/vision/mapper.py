@@ -35,6 +35,7 @@ import numpy as np
 
 from optctl.core.camera_model import CameraModel, CameraParams, Intrinsics, intrinsics_for
 from optctl.core.config import param
+from optctl.core.geometry import points_to_world
 from optctl.core.messages import Image
 from optctl.core.robot import RobotProfile
 from perception.grid import GridParams, LogOddsModel
@@ -87,13 +88,6 @@ def vision_model(params: VisionMapperParams) -> LogOddsModel:
     g = params.grid
     return LogOddsModel(params.log_odds_hit, params.log_odds_miss, params.log_odds_min,
                         params.log_odds_max, g.occupied_above, g.free_below)
-
-
-def _to_world(points: np.ndarray, pose) -> np.ndarray:
-    x, y, psi = pose
-    c, s = math.cos(psi), math.sin(psi)
-    return np.column_stack([x + c * points[:, 0] - s * points[:, 1],
-                            y + s * points[:, 0] + c * points[:, 1]])
 
 
 class VisionMapper:
@@ -181,7 +175,7 @@ class VisionMapper:
         if not all(math.isfinite(v) for v in pose):
             return "bad_pose"
         det = self.detect(frame)
-        hits = _to_world(self.ground_hits(det), pose)
+        hits = points_to_world(self.ground_hits(det), pose)
         self.last_detections, self.last_points = det, hits
         self.frames += 1
         # ground hidden behind a detected object, or under the black border of an
@@ -199,7 +193,7 @@ class VisionMapper:
     def _box(self, pose) -> tuple[np.ndarray, np.ndarray]:
         """World box (lower, upper corner) of the lattice's box at ``pose``: every hit and
         seen point of the frame lies in it."""
-        corners = _to_world(self._box_corners, pose)
+        corners = points_to_world(self._box_corners, pose)
         return corners.min(axis=0), corners.max(axis=0)
 
     def _window(self, lo: np.ndarray, hi: np.ndarray) -> tuple[int, int, tuple[int, int]]:
@@ -256,6 +250,8 @@ class VisionMapper:
 
 class VisionMapperNode(GridMapperNode):
     """Seed node "vision mapper N": one per camera (or per feature, with detect_* flags)."""
+
+    reading_type = Image
 
     def __init__(self, params: VisionMapperParams, robot: RobotProfile,
                  intrinsics: Intrinsics | None = None, *, image_topic: str = "camera/image",

@@ -1,3 +1,4 @@
+# One goal pose; psi None means any final heading will do.
 float64 x
 float64 y
 # heading in rad; ignored unless has_heading

@@ -1,4 +1,5 @@
+# path_list: the planner's segment list; path_id changes with every new plan.
 std_msgs/Header header
 uint32 path_id
-uint32 goal_id
 optctl_msgs/PathSegment[] segments
+uint32 goal_id

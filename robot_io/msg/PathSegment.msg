@@ -1,4 +1,4 @@
-# One segment of an optctl path (Newman's PathSegment convention, DESIGN.md section 4).
+# One segment of DESIGN.md §4.
 uint8 LINE=1
 uint8 ARC=2
 uint8 SPIN_IN_PLACE=3

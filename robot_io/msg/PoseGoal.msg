@@ -1,4 +1,4 @@
-# The goal to drive to now: any one of the alternatives will do.
+# pose_goal: the goal to drive to now.
 std_msgs/Header header
 uint32 goal_id
 optctl_msgs/Goal[] alternatives

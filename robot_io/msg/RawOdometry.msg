@@ -1,4 +1,4 @@
-# What the base controller reports: cumulative wheel travel, wheel speeds and the yaw gyro.
+# odom_raw: what the base controller (Newman's cRIO) reports.
 std_msgs/Header header
 float64 left_distance_m
 float64 right_distance_m

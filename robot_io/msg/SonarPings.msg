@@ -1,4 +1,4 @@
-# One range per sonar of the robot profile's ring, metres; >= range_max means no echo.
+# sonar_pings: one range per sonar of the robot profile's ring, in metres.
 std_msgs/Header header
 float32[] ranges
 float32 range_min

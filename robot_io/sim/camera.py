@@ -492,8 +492,8 @@ class SimCamera(Node):
         intrinsics = intrinsics or intrinsics_for(params)
         self.renderer = CameraRenderer(intrinsics, profile.camera_mount, world, seed)
         self.frame_id = name
-        self.out = self.advertise(topic)
-        self.status_out = self.advertise(topic + "/status", latched=True)
+        self.out = self.advertise(topic, Image)
+        self.status_out = self.advertise(topic + "/status", Status, latched=True)
         self.frames = 0
 
     def step(self, now: float) -> None:

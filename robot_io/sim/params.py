@@ -7,6 +7,10 @@ from dataclasses import dataclass
 
 from optctl.core.config import param
 
+#: where a simulated world lies on the earth when the config gives no ``datum`` (Case
+#: Western's quad); the simulated GPS's fixes are about it, and the run's map frame with them
+SIM_DATUM = (41.5045, -81.6087)
+
 
 @dataclass(frozen=True)
 class SimLidarParams:
@@ -40,8 +44,6 @@ class SimGpsParams:
     dropout_probability: float = param(0.0, lo=0.0, hi=1.0,
                                        doc="chance per fix that an outage starts")
     dropout_duration_s: float = param(3.0, lo=0.0, hi=1e4, doc="no fixes for this long")
-    datum_latitude_deg: float = param(41.5045, lo=-90.0, hi=90.0)
-    datum_longitude_deg: float = param(-81.6087, lo=-180.0, hi=180.0)
 
 
 @dataclass(frozen=True)
@@ -54,13 +56,13 @@ class SimOdometryParams:
 
 @dataclass(frozen=True)
 class SimParams:
-    """The simulated robot and world (``robot_io.sim``)."""
+    """The simulated robot and world (``robot_io.sim``); the wheels' lag is the robot's
+    (``robot.actuator_lag_s``), the GPS's datum the config's (``datum``)."""
 
     physics_rate_hz: float = param(100.0, lo=1.0, hi=10000.0)
     camera_rate_hz: float = param(2.0, lo=0.0, hi=240.0, open_lo=True,
                                   doc="simulated camera frames per second (rendering is "
                                       "the costliest part of a simulated run)")
-    actuator_lag_s: float = param(0.1, lo=0.0, hi=5.0, doc="first-order wheel-speed lag")
     wheel_slip_noise: float = param(0.005, lo=0.0, hi=1.0,
                                     doc="relative noise of true wheel speed")
     lidar: SimLidarParams = param(default_factory=SimLidarParams)

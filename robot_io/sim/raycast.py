@@ -17,6 +17,8 @@ import math
 import numpy as np
 from numba import njit
 
+from optctl.core.kinematics import arc_step
+
 INF = math.inf
 
 
@@ -405,16 +407,8 @@ def rasterize_kernel(out, ox, oy, res, quads, circles, grid, gox, goy, gres):
 # --------------------------------------------------------------------------- motion sweep
 
 
-@njit(cache=True)
-def _arc(x, y, psi, speed, spin, dt):
-    """Same formula as :func:`robot_io.sim.robot.arc_pose`."""
-    dpsi = spin * dt
-    if abs(dpsi) < 1e-9:
-        mid = psi + 0.5 * dpsi
-        return x + speed * dt * math.cos(mid), y + speed * dt * math.sin(mid), psi + dpsi
-    r = speed / spin
-    return (x + r * (math.sin(psi + dpsi) - math.sin(psi)),
-            y - r * (math.cos(psi + dpsi) - math.cos(psi)), psi + dpsi)
+#: the robot's own arc step (:func:`optctl.core.kinematics.arc_step`), compiled
+_arc = njit(cache=True)(arc_step)
 
 
 @njit(cache=True)

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from optctl.core.kinematics import arc_step, body_velocity, wheel_split
 from optctl.core.messages import GroundTruth, VelocityCommand
 from optctl.core.node import Node
-from optctl.core.robot import RobotProfile
-from robot_io.diff_drive import wheel_split
+from optctl.core.robot import Limits, RobotProfile
 from robot_io.sim.params import SimParams
 from robot_io.sim.world import World
 
@@ -44,42 +44,28 @@ class DiffDriveState:
     spin: float = 0.0
 
 
-def arc_pose(x: float, y: float, psi: float, speed: float, spin: float,
-             dt: float) -> tuple[float, float, float]:
-    """Pose after ``dt`` at constant (speed, spin): the exact circular arc (or line)."""
-    dpsi = spin * dt
-    if abs(dpsi) < 1e-9:  # a straight line; the arc formula's error here is O(dpsi^2)
-        mid = psi + 0.5 * dpsi
-        return x + speed * dt * math.cos(mid), y + speed * dt * math.sin(mid), psi + dpsi
-    r = speed / spin
-    return (x + r * (math.sin(psi + dpsi) - math.sin(psi)),
-            y - r * (math.cos(psi + dpsi) - math.cos(psi)), psi + dpsi)
-
-
 class DiffDriveModel:
     """Differential-drive kinematics with actuator lag, acceleration limits and slip noise.
 
-    ``lag_s`` is the wheels' first-order time constant (0: none); ``wheel_accel_mps2`` is
-    each wheel's acceleration limit, by default the larger of the profile's acceleration
-    and deceleration limits plus the wheel acceleration its spin-acceleration limit needs
-    (``max_spin_accel * track / 2``), so anything the profile allows the plant can do
-    (``math.inf``: no limit). Non-finite commands or a negative ``dt`` raise ValueError.
+    ``lag_s`` is the wheels' first-order time constant (0: none; by default the profile's
+    ``actuator_lag_s``); ``wheel_accel_mps2`` is each wheel's acceleration limit, by default
+    :attr:`Limits.wheel_accel_mps2` of the profile, so anything the profile allows the plant
+    can do (``math.inf``: no limit). Non-finite commands or a negative ``dt`` raise ValueError.
     ``wheel_noise`` is the relative 1-sigma noise of the true wheel speeds (0: exact).
     """
 
-    def __init__(self, profile: RobotProfile, lag_s: float = 0.1, wheel_noise: float = 0.0,
+    def __init__(self, profile: RobotProfile, lag_s: float | None = None,
+                 wheel_noise: float = 0.0,
                  rng: np.random.Generator | None = None, wheel_accel_mps2: float | None = None,
                  state: DiffDriveState | None = None):
         self.profile = profile
         self.track_m = profile.track_width_m
         self.wheel_limit_mps = profile.max_wheel_speed_mps
-        self.lag_s = float(lag_s)
+        self.lag_s = float(profile.actuator_lag_s if lag_s is None else lag_s)
         self.wheel_noise = float(wheel_noise)
         self.rng = rng if rng is not None else np.random.default_rng(0)
-        half_track = profile.track_width_m / 2
         if wheel_accel_mps2 is None:
-            wheel_accel_mps2 = (max(profile.max_accel_mps2, profile.max_decel_mps2)
-                                + profile.max_spin_accel_radps2 * half_track)
+            wheel_accel_mps2 = Limits.from_robot(profile).wheel_accel_mps2
         self.wheel_accel_mps2 = float(wheel_accel_mps2)
         self.state = state if state is not None else DiffDriveState()
         self.time_s = 0.0
@@ -116,17 +102,17 @@ class DiffDriveModel:
         # the wheels ramp linearly over the step; their mean ground speed drives the arc
         mean_left = 0.5 * (s.left_speed_mps + left) * slip_left
         mean_right = 0.5 * (s.right_speed_mps + right) * slip_right
-        speed = 0.5 * (mean_left + mean_right)
-        spin = (mean_right - mean_left) / self.track_m
+        speed, spin = body_velocity(mean_left, mean_right, self.track_m)
         self.last_motion = (speed, spin)
-        x, y, psi = arc_pose(s.x, s.y, s.psi, speed, spin, dt)
+        x, y, psi = arc_step(s.x, s.y, s.psi, speed, spin, dt)
+        true_speed, true_spin = body_velocity(left * slip_left, right * slip_right,
+                                              self.track_m)
         return DiffDriveState(
             x=x, y=y, psi=math.remainder(psi, 2 * math.pi),
             left_speed_mps=left, right_speed_mps=right,
             left_distance_m=s.left_distance_m + 0.5 * (s.left_speed_mps + left) * dt,
             right_distance_m=s.right_distance_m + 0.5 * (s.right_speed_mps + right) * dt,
-            speed=0.5 * (left * slip_left + right * slip_right),
-            spin=(right * slip_right - left * slip_left) / self.track_m)
+            speed=true_speed, spin=true_spin)
 
     def commit(self, state: DiffDriveState, dt: float) -> DiffDriveState:
         self.state = state
@@ -154,8 +140,8 @@ class SimRobot(Node):
         self.world = world
         self.model = model
         self.footprint = np.asarray(profile.footprint, dtype=np.float64)
-        self.cmd = self.subscribe(cmd_topic, depth=1)
-        self.truth = self.advertise(truth_topic)
+        self.cmd = self.subscribe(cmd_topic, VelocityCommand, depth=1)
+        self.truth = self.advertise(truth_topic, GroundTruth)
         self.collisions = 0
         self.in_contact = False
         self.rejected: dict[str, int] = {"non_finite_cmd": 0, "time_backwards": 0}
@@ -205,7 +191,7 @@ class SimRobot(Node):
         if not self.in_contact:
             self.collisions += 1
         self.in_contact = True
-        x, y, psi = arc_pose(start.x, start.y, start.psi, speed, spin, fraction * dt)
+        x, y, psi = arc_step(start.x, start.y, start.psi, speed, spin, fraction * dt)
         model.commit(DiffDriveState(
             x=x, y=y, psi=math.remainder(psi, 2 * math.pi),
             left_distance_m=start.left_distance_m

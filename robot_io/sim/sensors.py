@@ -14,18 +14,19 @@ import math
 import numpy as np
 
 from optctl.core.geodesy import enu_to_geodetic
+from optctl.core.geometry import sensor_pose
 from optctl.core.messages import FixStatus, GpsFix, LaserScan, RawOdometry, SonarPings
 from optctl.core.node import Node
-from optctl.core.robot import MountPose, RobotProfile
-from robot_io.sim.params import SimGpsParams, SimLidarParams, SimOdometryParams, SimSonarParams
+from optctl.core.robot import RobotProfile
+from robot_io.sim.params import (
+    SIM_DATUM,
+    SimGpsParams,
+    SimLidarParams,
+    SimOdometryParams,
+    SimSonarParams,
+)
 from robot_io.sim.robot import DiffDriveModel
 from robot_io.sim.world import World
-
-
-def mount_in_world(mount: MountPose, x: float, y: float, psi: float):
-    """World position and yaw of a sensor mounted at ``mount`` on a robot at (x, y, psi)."""
-    c, s = math.cos(psi), math.sin(psi)
-    return x + c * mount.x - s * mount.y, y + s * mount.x + c * mount.y, psi + mount.yaw
 
 
 class SimLidar(Node):
@@ -50,12 +51,12 @@ class SimLidar(Node):
             params.beams if full_circle else params.beams - 1)))
         self.angle_min = float(np.float32(-params.fov_rad / 2))
         self.local_angles = self.angle_min + self.angle_increment * np.arange(params.beams)
-        self.out = self.advertise(topic)
+        self.out = self.advertise(topic, LaserScan)
 
     def measure(self, now: float) -> np.ndarray:
         """One scan's noisy ranges (float32) at the robot's current true pose."""
         s = self.model.state
-        lx, ly, yaw = mount_in_world(self.mount, s.x, s.y, s.psi)
+        lx, ly, yaw = sensor_pose(s.x, s.y, s.psi, self.mount)
         p = self.params
         ranges = self.world.raycast(lx, ly, self.local_angles + yaw, p.range_max_m, now)
         if p.range_noise_m > 0:
@@ -90,14 +91,14 @@ class SimSonar(Node):
         half = params.beam_width_rad / 2
         self.cone = (np.linspace(-half, half, params.rays_per_cone)
                      if params.rays_per_cone > 1 else np.zeros(1))
-        self.out = self.advertise(topic)
+        self.out = self.advertise(topic, SonarPings)
 
     def measure(self, now: float) -> np.ndarray:
         s = self.model.state
         p = self.params
         out = np.full(len(self.mounts), p.range_max_m)
         for i, mount in enumerate(self.mounts):
-            mx, my, yaw = mount_in_world(mount, s.x, s.y, s.psi)
+            mx, my, yaw = sensor_pose(s.x, s.y, s.psi, mount)
             out[i] = self.world.raycast(mx, my, self.cone + yaw, p.range_max_m, now).min()
         echo = np.isfinite(out) & (out < p.range_max_m)
         noisy = out + self.rng.standard_normal(out.shape) * p.range_noise_m
@@ -110,7 +111,8 @@ class SimSonar(Node):
 
 
 class SimGps(Node):
-    """A GPS receiver at ``profile.gps_mount``: fixes in WGS-84 about the datum.
+    """A GPS receiver at ``profile.gps_mount``: fixes in WGS-84 about ``datum`` (the world's
+    origin's latitude and longitude).
 
     Error = white noise (``noise_m`` per axis) + a first-order Gauss–Markov bias
     (``bias_m`` stationary sigma, ``bias_time_constant_s``). With ``dropout_probability``
@@ -121,9 +123,11 @@ class SimGps(Node):
     SATELLITES = 9
 
     def __init__(self, params: SimGpsParams, profile: RobotProfile, model: DiffDriveModel,
-                 rng: np.random.Generator, *, topic: str = "gps/fix", name: str = "sim_gps"):
+                 rng: np.random.Generator, *, datum: tuple[float, float] = SIM_DATUM,
+                 topic: str = "gps/fix", name: str = "sim_gps"):
         super().__init__(name, rate_hz=params.rate_hz)
         self.params = params
+        self.datum = datum
         self.mount = profile.gps_mount
         self.model = model
         self.rng = rng
@@ -131,11 +135,11 @@ class SimGps(Node):
         self.outage_until = -math.inf
         self.dropouts = 0
         self._last: float | None = None
-        self.out = self.advertise(topic)
+        self.out = self.advertise(topic, GpsFix)
 
     def true_position(self) -> tuple[float, float]:
         s = self.model.state
-        x, y, _ = mount_in_world(self.mount, s.x, s.y, s.psi)
+        x, y, _ = sensor_pose(s.x, s.y, s.psi, self.mount)
         return x, y
 
     def step(self, now: float) -> None:
@@ -155,7 +159,7 @@ class SimGps(Node):
             return
         x, y = self.true_position()
         lat, lon, alt = enu_to_geodetic(x + self.bias[0] + noise[0], y + self.bias[1] + noise[1],
-                                        p.datum_latitude_deg, p.datum_longitude_deg)
+                                        *self.datum)
         self.out.publish(GpsFix(stamp=now, latitude_deg=float(lat), longitude_deg=float(lon),
                                 altitude_m=float(alt), status=FixStatus.FIX,
                                 hdop=1.0, satellites=self.SATELLITES,
@@ -181,7 +185,7 @@ class SimOdometry(Node):
         self._true = (s.left_distance_m, s.right_distance_m)
         self.left_m = 0.0
         self.right_m = 0.0
-        self.out = self.advertise(topic)
+        self.out = self.advertise(topic, RawOdometry)
 
     def step(self, now: float) -> None:
         p = self.params

@@ -18,7 +18,7 @@ from optctl.core.errors import UserError
 from optctl.core.messages import GroundTruth
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
-from robot_io.sim.params import SimParams
+from robot_io.sim.params import SIM_DATUM, SimParams
 from robot_io.sim.robot import DiffDriveModel, SimRobot
 from robot_io.sim.scene import Pose2D
 from robot_io.sim.sensors import SimGps, SimLidar, SimOdometry, SimSonar
@@ -40,6 +40,8 @@ class Simulation:
     gps: SimGps | None = None
     odometry: SimOdometry | None = None
     rngs: dict[str, np.random.Generator] = field(default_factory=dict)
+    #: (latitude, longitude) of the world's origin, the datum of the simulated GPS's fixes
+    datum: tuple[float, float] = SIM_DATUM
 
     @property
     def collisions(self) -> int:
@@ -69,9 +71,11 @@ def _as_pose(start) -> Pose2D:
 
 
 def build_simulation(world: World, profile: RobotProfile, params: SimParams, seed: int = 0,
-                     start=None, sensors: tuple[str, ...] = SENSORS) -> Simulation:
+                     start=None, sensors: tuple[str, ...] = SENSORS,
+                     datum: tuple[float, float] | None = None) -> Simulation:
     """The simulator's nodes for ``world``, robot at ``start`` (Pose2D or (x, y[, psi]);
-    default: the world's start pose). ``sensors`` picks from ``SENSORS``."""
+    default: the world's start pose). ``sensors`` picks from ``SENSORS``. The world's origin
+    lies at ``datum`` (latitude, longitude; None: ``SIM_DATUM``)."""
     unknown = set(sensors) - set(SENSORS)
     if unknown:
         raise UserError(f"unknown simulated sensor(s): {', '.join(sorted(unknown))}")
@@ -83,12 +87,11 @@ def build_simulation(world: World, profile: RobotProfile, params: SimParams, see
                         f"footprint into an obstacle of world {world.name!r}")
     streams = np.random.SeedSequence(seed).spawn(len(COMPONENTS))
     rngs = {name: np.random.default_rng(s) for name, s in zip(COMPONENTS, streams, strict=True)}
-    model = DiffDriveModel(profile, lag_s=params.actuator_lag_s,
-                           wheel_noise=params.wheel_slip_noise, rng=rngs["robot"])
+    model = DiffDriveModel(profile, wheel_noise=params.wheel_slip_noise, rng=rngs["robot"])
     model.reset(pose.x, pose.y, pose.psi)
     robot_node = SimRobot(params, profile, world, model)
     sim = Simulation(world=world, robot=model, robot_node=robot_node, nodes=[robot_node],
-                     rngs=rngs)
+                     rngs=rngs, datum=SIM_DATUM if datum is None else tuple(datum))
     if "odometry" in sensors:
         sim.odometry = SimOdometry(params.odometry, profile, model, rngs["odometry"])
         sim.nodes.append(sim.odometry)
@@ -99,6 +102,6 @@ def build_simulation(world: World, profile: RobotProfile, params: SimParams, see
         sim.sonar = SimSonar(params.sonar, profile, world, model, rngs["sonar"])
         sim.nodes.append(sim.sonar)
     if "gps" in sensors:
-        sim.gps = SimGps(params.gps, profile, model, rngs["gps"])
+        sim.gps = SimGps(params.gps, profile, model, rngs["gps"], datum=sim.datum)
         sim.nodes.append(sim.gps)
     return sim

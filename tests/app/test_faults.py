@@ -13,14 +13,22 @@ from optctl.app.stack import StackOptions, build_stack
 from optctl.control.steering import Steering, SteeringParams
 from optctl.core.executors import RealTimeExecutor, SimExecutor
 from optctl.core.geodesy import geodetic_to_enu
-from optctl.core.messages import CrawlerState, PathList, PoseEstimate, SegType, SpeedNominal
+from optctl.core.messages import (
+    CrawlerState,
+    PathList,
+    PoseEstimate,
+    SegType,
+    SpeedNominal,
+    VelocityCommand,
+)
 from optctl.core.node import Node
 from planning import segments as sg
+from robot_io.sim.params import SIM_DATUM
 from robot_io.sim.simulation import build_simulation
 from robot_io.sim.world import load_world
 
 CONFIG = Config()
-DATUM = (CONFIG.sim.gps.datum_latitude_deg, CONFIG.sim.gps.datum_longitude_deg)
+DATUM = SIM_DATUM
 ONSET = dict(onset_min_s=1.0, onset_max_s=1.0)
 
 
@@ -29,11 +37,9 @@ class Forward(Node):
 
     def __init__(self):
         super().__init__("forward", 50.0)
-        self.out = self.advertise("cmd_vel")
+        self.out = self.advertise("cmd_vel", VelocityCommand)
 
     def step(self, now):
-        from optctl.core.messages import VelocityCommand
-
         self.out.publish(VelocityCommand(now, 0.5, 0.0))
 
 
@@ -82,7 +88,7 @@ def test_gps_jump_moves_fixes_by_its_size_and_wheel_slip_shortens_ground_travel(
     encoders = []
     executor.bus.on("odom_raw", lambda m: encoders.append(m))
     executor.run_until(6.0)
-    datum = (CONFIG.sim.gps.datum_latitude_deg, CONFIG.sim.gps.datum_longitude_deg)
+    datum = SIM_DATUM
     truth = {round(m.stamp, 2): m for m in log["truth"]}
     errors = []
     for t, fix in log["gps/fix"]:

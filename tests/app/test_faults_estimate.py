@@ -24,12 +24,13 @@ from optctl.core.executors import SimExecutor
 from optctl.core.messages import VelocityCommand
 from optctl.core.node import Node
 from perception.pose_estimator import PoseEstimatorNode
+from robot_io.sim.params import SIM_DATUM
 from robot_io.sim.scene import Pose2D
 from robot_io.sim.simulation import build_simulation
 from robot_io.sim.world import World
 
 CONFIG = Config()
-DATUM = (CONFIG.sim.gps.datum_latitude_deg, CONFIG.sim.gps.datum_longitude_deg)
+DATUM = SIM_DATUM
 DROP_S = (2.0, 3.0)
 
 
@@ -38,7 +39,7 @@ class Script(Node):
 
     def __init__(self, command):
         super().__init__("script", rate_hz=50.0)
-        self.out = self.advertise("cmd_vel")
+        self.out = self.advertise("cmd_vel", VelocityCommand)
         self.command = command
 
     def step(self, now):

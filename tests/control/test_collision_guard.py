@@ -15,7 +15,7 @@ import numpy as np
 from optctl.app.registry import Config
 from optctl.control.collision_guard import CollisionGuard, CollisionGuardParams
 from optctl.core.executors import SimExecutor
-from optctl.core.messages import CSpaceGrid, PoseEstimate, VelocityCommand
+from optctl.core.messages import CSpaceGrid, GroundTruth, PoseEstimate, VelocityCommand
 from optctl.core.node import Node
 from perception.inflation import CostModel
 from robot_io.sim.scene import Pose2D, Scene, Wall
@@ -47,9 +47,9 @@ class TruePose(Node):
 
     def __init__(self, grid: CSpaceGrid):
         super().__init__("true_pose", rate_hz=None)
-        self.truth_in = self.subscribe("sim/ground_truth")
-        self.pose_out = self.advertise("pose_actual")
-        self.map_out = self.advertise("cspace/lidar", latched=True)
+        self.truth_in = self.subscribe("sim/ground_truth", GroundTruth)
+        self.pose_out = self.advertise("pose_actual", PoseEstimate)
+        self.map_out = self.advertise("cspace/lidar", CSpaceGrid, latched=True)
         self.grid = grid
 
     def step(self, now):
@@ -67,7 +67,7 @@ class Swerve(Node):
 
     def __init__(self, turn_s: float, spin: float):
         super().__init__("swerve", rate_hz=50.0)
-        self.out = self.advertise("cmd_vel/steering")
+        self.out = self.advertise("cmd_vel/steering", VelocityCommand)
         self.turn_s = turn_s
         self.spin = spin
 

@@ -16,6 +16,7 @@ from optctl.control.speed_plan import (
     toppra_time_s,
 )
 from optctl.control.speed_profiler import SpeedFollower
+from optctl.core.messages import PathSegment, SegType
 from optctl.core.robot import RobotProfile
 from planning import segments as sg
 
@@ -90,3 +91,27 @@ def test_braking_distance_bounds_a_jerk_limited_stop():
         position = f.position
     assert position <= bound
     assert position >= 0.8 * bound
+
+
+def test_speed_to_rest_is_the_resting_plan_to_the_bit():
+    """A profile planned without the final ramps gives, with ``to_rest``, exactly the speed
+    of the profile planned to rest (what steering's horizon is capped by)."""
+    rng = np.random.default_rng(3)
+    limits = Limits.from_robot(RobotProfile()).scaled(0.9)
+    for _ in range(50):
+        segments = []
+        for _ in range(int(rng.integers(1, 7))):
+            kind = SegType(int(rng.choice([1, 2, 3])))
+            curvature = {SegType.LINE: 0.0, SegType.ARC: float(rng.uniform(-2, 2)),
+                         SegType.SPIN_IN_PLACE: 1.0}[kind]
+            segments.append(PathSegment(kind, 0.0, 0.0, 0.0, float(rng.uniform(0.01, 4.0)),
+                                        curvature, float(rng.uniform(0.2, 1.5)),
+                                        float(rng.uniform(0.3, 1.5)),
+                                        float(rng.uniform(0.1, 0.6)),
+                                        float(rng.uniform(0.1, 0.6))))
+        resting = plan(segments, limits, start_speed=None)
+        online = plan(segments, limits, start_speed=None, rest_at_end=False)
+        for a, b in zip(resting.motions, online.motions, strict=True):
+            s = rng.uniform(-0.1, a.length + 0.1, 200)
+            assert np.array_equal(a.speed_at(s), b.speed_at(s, to_rest=True))
+            assert np.array_equal(a.speed_at(s), a.speed_at(s, to_rest=True))

@@ -103,7 +103,7 @@ def test_desired_pose_waits_for_a_robot_that_does_not_follow():
     from optctl.core.messages import PoseEstimate
 
     bus, crawler, profiler, speeds, status = rig([sg.line(0, 0, 0, 12.0, LIM)])
-    leash = SpeedProfilerParams().max_following_error_m
+    leash = ROBOT.max_following_error_m
     t = 0.0
     for _ in range(8 * 50):  # 8 s with the robot standing at the start
         bus.publish("pose_actual", PoseEstimate(t, 0.0, 0.0, 0.0))

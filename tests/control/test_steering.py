@@ -9,7 +9,7 @@ import pytest
 from benchmarks.bench_control import ClosedLoop, cvxpy_step_ms, obstacle_trial, tracking_paths
 from optctl.app.registry import Config
 from optctl.control.control_laws import ControlLimits, LinearLaw, Pose, PurePursuit, Reference
-from optctl.control.mpc import MpcController
+from optctl.control.mpc import MpcController, SolveStatus
 from optctl.control.steering import Steering, SteeringParams
 from optctl.core.bus import Bus
 from optctl.core.messages import CrawlerState, PathList, PoseEstimate, SegType, SpeedNominal
@@ -58,14 +58,11 @@ def test_left_of_path_turns_right_and_agrees_with_cvxpy(mpc):
 def test_forced_solver_failure_falls_back_and_is_counted():
     m = MpcController(LIMITS, time_budget_s=1.0)
 
-    class Broken:
-        status_val = m._osqp_status.OSQP_PRIMAL_INFEASIBLE
-
-    original = m.solver.solve
-    m.solver.solve = lambda **_: type("R", (), {"info": Broken, "x": None, "y": None})()
+    m.set_solve_hook(lambda: SolveStatus.INFEASIBLE)
     out = m.command(Pose(0.0, 0.1, 0.0), straight(), (0.8, 0.0))
     assert out.source == "fallback:infeasible" and m.fallbacks["infeasible"] == 1
-    m.solver.solve = original
+    assert m.last_status is SolveStatus.INFEASIBLE
+    m.set_solve_hook(None)
     m.time_budget_s = 1e-9
     out = m.command(Pose(0.0, 0.1, 0.0), straight(), (0.8, 0.0))
     assert out.source == "fallback:over_budget" and m.fallbacks["over_budget"] == 1

@@ -89,7 +89,7 @@ def test_stale_pose_brakes_within_the_braking_distance_and_resumes():
     stop = speeds[first:]
     assert stop[-1].speed == 0.0 and stop[-1].stop_reason == "stale_pose"
     assert status[-1].state == "stale_pose" and dict(status[-1].counters)["stale_pose"] == 1
-    limits = Limits.from_robot(ROBOT).scaled(SpeedProfilerParams().authority_fraction)
+    limits = Limits.planned(ROBOT)
     allowed = (v0 * SpeedProfilerParams().pose_timeout_s
                + braking_distance(v0, a0, limits.max_decel_mps2, limits.max_jerk_mps3))
     travelled = crawler.core.lseg - start_m
@@ -147,8 +147,7 @@ def test_steering_stops_when_speed_nominal_goes_silent():
 def test_pose_estimator_publishes_nothing_and_fuses_no_fix_without_odometry():
     clock = Clock()
     bus = Bus(clock)
-    node = PoseEstimatorNode(PoseEstimatorParams(datum_latitude_deg=41.5,
-                                                 datum_longitude_deg=-81.6), ROBOT).bind(bus)
+    node = PoseEstimatorNode(PoseEstimatorParams(), ROBOT, datum=(41.5, -81.6)).bind(bus)
     poses = []
     bus.on("pose_actual", poses.append)
     for k in range(100):

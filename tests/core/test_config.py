@@ -86,3 +86,61 @@ def test_console_script_prints_no_traceback(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert "goal_publisher.tolerance_m" in done.stderr and "Traceback" not in done.stderr
+
+
+#: keys merged into one physical fact each, and where they live now
+MERGED = [
+    ("sim:\n  actuator_lag_s: 0.2\n", "sim.actuator_lag_s", "robot.actuator_lag_s"),
+    ("collision_guard:\n  actuator_lag_s: 0.2\n", "collision_guard.actuator_lag_s",
+     "robot.actuator_lag_s"),
+    ("speed_profiler:\n  authority_fraction: 0.8\n", "speed_profiler.authority_fraction",
+     "robot.authority_fraction"),
+    ("speed_profiler:\n  max_following_error_m: 2\n", "speed_profiler.max_following_error_m",
+     "robot.max_following_error_m"),
+    ("planner:\n  behind_replan_m: 2\n", "planner.behind_replan_m",
+     "robot.max_following_error_m"),
+    ("sim:\n  gps:\n    datum_latitude_deg: 41\n", "sim.gps.datum_latitude_deg",
+     "datum.latitude_deg"),
+    ("pose_estimator:\n  datum_longitude_deg: -81\n", "pose_estimator.datum_longitude_deg",
+     "datum.longitude_deg"),
+    ("goal_publisher:\n  datum_latitude_deg: 41\n", "goal_publisher.datum_latitude_deg",
+     "datum.latitude_deg"),
+]
+
+
+@pytest.mark.parametrize("text,old,new", MERGED)
+def test_a_merged_key_names_its_new_place(text, old, new):
+    with pytest.raises(ConfigError) as caught:
+        load_text(text, Config, "robot.yaml", base=Config())
+    assert caught.value.key == old and new in str(caught.value)
+
+
+def test_steering_actuator_lag_names_the_robot_key_with_file_and_line(tmp_path, capsys):
+    path = tmp_path / "old.yaml"
+    path.write_text("steering:\n  rate_hz: 50\n  actuator_lag_s: 0.15\n")
+    with pytest.raises(ConfigError) as caught:
+        load_config(path)
+    error = caught.value
+    assert (error.key, error.file, error.line) == ("steering.actuator_lag_s", str(path), 3)
+    assert "robot.actuator_lag_s" in str(error)
+    assert main(["config", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "steering.actuator_lag_s" in err and "robot.actuator_lag_s" in err
+    assert str(path) in err and "line 3" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_merged_keys_are_read_from_their_one_place(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("robot:\n  actuator_lag_s: 0.2\n  max_following_error_m: 1.5\n"
+                    "datum: {latitude_deg: 41.5, longitude_deg: -81.6}\n")
+    config = load_config(path)
+    assert config.robot.actuator_lag_s == 0.2 and config.robot.max_following_error_m == 1.5
+    assert config.datum.point == (41.5, -81.6)
+    assert Config().datum.point is None  # a real robot: the first fix
+
+
+def test_a_datum_needs_both_coordinates():
+    with pytest.raises(ConfigError) as caught:
+        load_text("datum:\n  latitude_deg: 41.5\n", Config, "d.yaml", base=Config())
+    assert caught.value.key == "datum" and "longitude_deg" in str(caught.value)

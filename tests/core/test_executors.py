@@ -43,7 +43,7 @@ def test_latched_topic_reaches_late_subscribers():
     class MapMaker(Node):
         def __init__(self):
             super().__init__("mapper", 1.0)
-            self.out = self.advertise("cspace/test", latched=True)
+            self.out = self.advertise("cspace/test", tuple, latched=True)
 
         def step(self, now):
             self.out.publish(("map", now))
@@ -78,7 +78,7 @@ class RandomDriver(Node):
     def __init__(self, seed):
         super().__init__("driver", 10.0)
         self.rng = np.random.default_rng(seed)
-        self.out = self.advertise("cmd_vel")
+        self.out = self.advertise("cmd_vel", VelocityCommand)
 
     def step(self, now):
         speed, spin = self.rng.uniform([0.0, -0.8], [0.9, 0.8])

@@ -120,6 +120,10 @@ def _samples() -> dict[type, object]:
         m.RawOdometry: m.RawOdometry(1.0, 0.1, 0.2, 0.3, 0.4, 0.0),
         m.SonarPings: m.SonarPings(1.0, np.full(8, 2.0), 0.1, 5.0),
         m.Status: m.Status(1.0, "planner", "ok", "fine", (("plans", 2),)),
+        m.Goal: m.Goal(1.0, 2.0, None),
+        m.PathSegment: seg,
+        m.GridTiles: m.GridTiles(1.0, 0.05, -1.0, 2.0, 4, 3, True,
+                                 (m.CSpaceTile(1.0, 0, 0, grid),)),
     }
 
 

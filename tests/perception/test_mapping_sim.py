@@ -11,7 +11,7 @@ from scipy import ndimage
 
 from optctl.app.registry import Config
 from optctl.core.executors import SimExecutor
-from optctl.core.messages import PoseEstimate, VelocityCommand
+from optctl.core.messages import GroundTruth, PoseEstimate, VelocityCommand
 from optctl.core.node import Node
 from perception.lidar_mapper import LidarMapperNode
 from perception.sonar_mapper import SonarMapperNode
@@ -30,7 +30,7 @@ class WaypointDriver(Node):
         super().__init__("driver", rate_hz=20.0)
         self.sim = sim
         self.waypoints = list(waypoints)
-        self.out = self.advertise("cmd_vel")
+        self.out = self.advertise("cmd_vel", VelocityCommand)
 
     def step(self, now):
         s = self.sim.robot.state
@@ -51,8 +51,8 @@ class TruePose(Node):
 
     def __init__(self):
         super().__init__("true_pose")
-        self.truth = self.subscribe("sim/ground_truth", depth=10)
-        self.out = self.advertise("pose_actual")
+        self.truth = self.subscribe("sim/ground_truth", GroundTruth, depth=10)
+        self.out = self.advertise("pose_actual", PoseEstimate)
 
     def step(self, now):
         for t in self.truth.take():

@@ -28,7 +28,7 @@ class Wander(Node):
 
     def __init__(self):
         super().__init__("wander", rate_hz=20.0)
-        self.out = self.advertise("cmd_vel")
+        self.out = self.advertise("cmd_vel", VelocityCommand)
 
     def step(self, now):
         stopped = (now % 60.0) > 55.0
@@ -42,8 +42,8 @@ class GpsTamper(Node):
 
     def __init__(self, outage=(math.inf, math.inf), jump_at=math.inf):
         super().__init__("gps_tamper")
-        self.inp = self.subscribe("gps/fix", depth=10)
-        self.out = self.advertise("gps/used")
+        self.inp = self.subscribe("gps/fix", GpsFix, depth=10)
+        self.out = self.advertise("gps/used", GpsFix)
         self.outage = outage
         self.jump_at = jump_at
         self.jumped = 0
@@ -67,10 +67,8 @@ def drive(duration_s, outage=(math.inf, math.inf), jump_at=math.inf, seed=11,
     config = dataclasses.replace(config, sim=dataclasses.replace(config.sim, gps=gps))
     world = World(name="open", start=Pose2D(0.0, 0.0, 0.3))
     sim = build_simulation(world, config.robot, config.sim, seed=seed, sensors=("odometry", "gps"))
-    params = dataclasses.replace(config.pose_estimator, initial_psi_rad=0.3 + psi_error,
-                                 datum_latitude_deg=gps.datum_latitude_deg,
-                                 datum_longitude_deg=gps.datum_longitude_deg)
-    pso = PoseEstimatorNode(params, config.robot, gps_topic="gps/used")
+    params = dataclasses.replace(config.pose_estimator, initial_psi_rad=0.3 + psi_error)
+    pso = PoseEstimatorNode(params, config.robot, datum=sim.datum, gps_topic="gps/used")
     tamper = GpsTamper(outage, jump_at)
     ex = SimExecutor([*sim.nodes, Wander(), tamper, pso], raise_errors=True)
     log = []
@@ -132,8 +130,7 @@ def test_a_wrong_initial_heading_is_recovered():
 
 
 def test_bad_input_is_counted_and_skipped():
-    params = PoseEstimatorParams(datum_latitude_deg=41.5, datum_longitude_deg=-81.6)
-    node = PoseEstimatorNode(params, RobotProfile())
+    node = PoseEstimatorNode(PoseEstimatorParams(), RobotProfile(), datum=(41.5, -81.6))
     bus = Bus()
     node.bind(bus)
     out = []

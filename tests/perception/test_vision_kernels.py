@@ -11,11 +11,12 @@ import pytest
 
 from optctl.app.registry import Config
 from optctl.core.camera_model import intrinsics_for
+from optctl.core.geometry import points_to_world
 from optctl.core.messages import Image
 from perception.vision import detectors
 from perception.vision.detectors import DetectorSettings, detect_lines, objects_from_mask
 from perception.vision.kernels import HDIV, SDIV, hsv_image, median_at
-from perception.vision.mapper import VisionMapper, _to_world
+from perception.vision.mapper import VisionMapper
 from robot_io.sim.camera import CameraRenderer
 from robot_io.sim.world import default_world
 
@@ -169,8 +170,8 @@ def test_mapper_grid_is_the_one_of_whole_image_visibility(sim_frames):
         visible = (det.labels.ravel()[reference.view_pixels] == 0) & (
             frame.max(axis=2).ravel()[reference.view_pixels] > 10)
         hidden += int((~visible).sum())
-        reference._accumulate(_to_world(reference.view_points[visible], pose),
-                              _to_world(reference.ground_hits(det), pose), pose)
+        reference._accumulate(points_to_world(reference.view_points[visible], pose),
+                              points_to_world(reference.ground_hits(det), pose), pose)
     assert hidden > 1000  # barrels and the black border hid some of the ground
     assert (fast.grid.origin_x, fast.grid.origin_y) == (reference.grid.origin_x,
                                                         reference.grid.origin_y)

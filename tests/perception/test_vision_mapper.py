@@ -10,10 +10,11 @@ import pytest
 
 from optctl.core.bus import Bus
 from optctl.core.camera_model import CameraModel, load_intrinsics
+from optctl.core.geometry import points_to_world
 from optctl.core.messages import CSpaceGrid, Image, PoseEstimate
 from optctl.core.robot import MountPose, RobotProfile
 from perception.vision.detectors import line_pixels
-from perception.vision.mapper import VisionMapper, VisionMapperNode, VisionMapperParams, _to_world
+from perception.vision.mapper import VisionMapper, VisionMapperNode, VisionMapperParams
 from robot_io.sim.camera import CameraRenderer
 from robot_io.sim.world import world_from_text
 
@@ -101,7 +102,7 @@ def test_projected_barrels_and_lines_land_within_0_1_m(renderer, calibration, wo
             ground = ground[np.isfinite(ground[:, 0])]
             if not len(ground):
                 continue
-            pts = _to_world(ground, pose)
+            pts = points_to_world(ground, pose)
             near = np.hypot(pts[:, 0] - pose[0], pts[:, 1] - pose[1]) <= 5.0
             if not near.any():
                 continue
@@ -112,7 +113,7 @@ def test_projected_barrels_and_lines_land_within_0_1_m(renderer, calibration, wo
             barrels_seen += 1
         uv = np.round(line_pixels(det.line_mask, det.line_scale)).astype(int)
         ground = mapper.table[uv[:, 1], uv[:, 0]].astype(float)
-        pts = _to_world(ground[np.isfinite(ground[:, 0])], pose)
+        pts = points_to_world(ground[np.isfinite(ground[:, 0])], pose)
         pts = pts[np.hypot(pts[:, 0] - pose[0], pts[:, 1] - pose[1]) <= 5.0]
         err = np.min([_strip_distance(pts, line) for line in world.lines], axis=0)
         worst_line = max(worst_line, float(err.max()))

@@ -86,7 +86,7 @@ def test_footprint_checker_passes_a_door_the_inflated_map_would_close():
 
     from optctl.core.messages import CSpaceGrid
     from optctl.core.robot import RobotProfile
-    from planning.footprint import FootprintChecker
+    from planning.footprint import FootprintPolicy
 
     res, profile = 0.05, RobotProfile()
     occ = np.zeros((120, 120), dtype=bool)
@@ -95,7 +95,7 @@ def test_footprint_checker_passes_a_door_the_inflated_map_would_close():
     d = ndimage.distance_transform_edt(~occ) * res
     cells = np.where(d <= profile.inscribed_radius_m, 100, 0).astype(np.int8)
     grid = CSpaceGrid(0.0, res, 0.0, 0.0, cells)
-    checker = FootprintChecker.from_profile(profile)
+    checker = FootprintPolicy(profile)
     xs = np.arange(1.5, 4.5, res / 2)
     through = np.column_stack([xs, np.full_like(xs, 2.55), np.zeros_like(xs)])
     assert not checker.hits(grid, through).any()  # 0.15 m each side

@@ -6,7 +6,9 @@ import math
 
 import numpy as np
 import pytest
+import sweep_check
 from scipy import ndimage
+from sweep_check import swept_contacts
 
 from optctl.core.bus import Bus
 from optctl.core.messages import CrawlerState, CSpaceGrid, Goal, PoseEstimate, PoseGoal, SegType
@@ -20,10 +22,7 @@ RES = 0.05
 
 
 def cspace(occupied: np.ndarray, stamp: float = 0.0) -> CSpaceGrid:
-    d = ndimage.distance_transform_edt(~occupied) * RES
-    r = PROFILE.inscribed_radius_m
-    cost = np.where(d <= r, 100, np.clip(99 * np.exp(-3 * (d - r)), 0, 99))
-    return CSpaceGrid(stamp, RES, 0.0, 0.0, cost.astype(np.int8))
+    return sweep_check.cspace(occupied, PROFILE.inscribed_radius_m, RES, stamp)
 
 
 def room(n: int = 200) -> np.ndarray:
@@ -336,24 +335,6 @@ def test_plan_command_json_and_user_errors(shared_data, capsys):
     assert "optctl plan:" in capsys.readouterr().err
 
 
-def _swept_contacts(occupied: np.ndarray, segs, footprint) -> int:
-    """Poses (every 2 cm, spins every ~1 deg) whose real footprint covers an occupied cell:
-    an independent check by rasterising the polygon, not the planner's checker."""
-    import cv2
-
-    poses, _ = sg.sample_path(segs, 0.02, radius_m=1.0)
-    body = np.asarray(footprint, dtype=float)
-    contacts = 0
-    for x, y, psi in poses:
-        c, s = math.cos(psi), math.sin(psi)
-        corners = np.column_stack([x + c * body[:, 0] - s * body[:, 1],
-                                   y + s * body[:, 0] + c * body[:, 1]]) / RES - 0.5
-        mask = np.zeros(occupied.shape, dtype=np.uint8)
-        cv2.fillPoly(mask, [np.round(corners * 16).astype(np.int32)], 1, shift=4)
-        contacts += bool((mask.astype(bool) & occupied).any())
-    return contacts
-
-
 def _door_world() -> np.ndarray:
     occ = room()
     occ[:, 98:102] = True  # a wall at x = 4.9..5.1 m with a 1.4 m door at y = 4.3..5.7 m
@@ -371,7 +352,7 @@ def test_robot_lines_up_before_a_door_it_cannot_turn_in():
     assert result.state == "ok" and "heading lattice" in result.detail
     segs = sg.validate(result.segments)
     assert math.isinf(planner.first_blocked_m(grid, segs))
-    assert _swept_contacts(occ, segs, PROFILE.footprint) == 0
+    assert swept_contacts(occ, segs, PROFILE.footprint) == 0
     end = sg.end_pose(segs[-1])
     assert math.hypot(end[0] - 7.0, end[1] - 5.0) < 0.1
     # pulled straight: close to the shortest way round (back out from the wall, in, on)
@@ -381,17 +362,17 @@ def test_robot_lines_up_before_a_door_it_cannot_turn_in():
 def test_a_robot_inside_its_padding_can_still_leave():
     """A map update puts an obstacle inside the pose-error padding but clear of the body:
     the path out is checked with the bare body for its first metre, never beyond."""
-    from planning.footprint import FootprintChecker
+    from planning.footprint import FootprintPolicy
 
     occ = room()
     occ[100:104, 60:140] = True  # a wall at y = 5.0..5.2 m
     grid = cspace(occ)
-    checker = FootprintChecker.from_profile(PROFILE)
+    checker = FootprintPolicy(PROFILE)
     # alongside the wall, 0.07 m of it clear of the bare body (padding 0.1 m)
     start = (3.0, 5.0 - PROFILE.footprint[0][1] - 0.07, 0.0)
     leave = (sg.line(*start, 3.0, sg.SegmentLimits(1.0, 1.0, 0.5, 0.5)),)
     assert checker.hits(grid, np.array([start]))[0]  # the padded footprint touches
-    assert not checker.bare.hits(grid, np.array([start]))[0]
+    assert not checker.body_hits(grid, np.array([start]), level=-1)[0]
     # along the wall: free for the escape metre, then the padding applies again
     blocked = checker.first_blocked_m(grid, leave)
     assert checker.escape_m <= blocked < checker.escape_m + 0.1
@@ -403,7 +384,7 @@ def test_a_robot_inside_its_padding_can_still_leave():
     # and the planner finds the way out instead of standing still
     result = GridPlanner(PlannerParams(), PROFILE).plan(grid, start, [Goal(8.0, 4.0)])
     assert result.state == "ok"
-    assert _swept_contacts(occ, result.segments, PROFILE.footprint) == 0
+    assert swept_contacts(occ, result.segments, PROFILE.footprint) == 0
 
 
 def test_lattice_masks_follow_the_footprint_not_its_mirror_image():

@@ -22,6 +22,8 @@ SAMPLES = [
                                       1)), 2),
     m.CrawlerState(8.0, 3, 1, 0.1, 1.0, 2.0, 0.3, 0.0, m.SegType.LINE, 0.5, False, 3.0),
     m.SpeedNominal(9.0, 3, 0.5, 0.1, "obstacle"),
+    m.SpeedNominal(9.0, 3, 0.5, 0.1, "", 0.05, (0.5, 0.505, 0.51)),
+    m.GridTiles(9.5, 0.05, -1.0, 2.0, 4, 3, False, (m.CSpaceTile(9.5, 1, 2, np.ones((2, 2))),)),
     m.PoseGoal(10.0, 1, (m.Goal(1, 2, None, 0.3), m.Goal(3, 4, 1.0, 0.2)), 1, 3),
     m.RawOdometry(11.0, 1.0, 2.0, 0.1, 0.2, 0.01),
     m.SonarPings(12.0, np.arange(8) * 0.5, 0.1, 5.0),
@@ -32,7 +34,10 @@ SAMPLES = [
 def _equal(a, b) -> bool:
     for name in a.__dataclass_fields__:
         x, y = getattr(a, name), getattr(b, name)
-        if isinstance(x, np.ndarray):
+        if isinstance(x, tuple) and x and hasattr(x[0], "__dataclass_fields__"):
+            if len(x) != len(y) or not all(_equal(p, q) for p, q in zip(x, y, strict=True)):
+                return False
+        elif isinstance(x, np.ndarray):
             if not np.allclose(x, y, atol=1e-6):
                 return False
         elif isinstance(x, float):

@@ -83,7 +83,7 @@ def test_wheel_noise_is_seeded_and_multiplicative():
 
 
 def _robot_node(world, lag=0.0):
-    params = SimParams(actuator_lag_s=lag)
+    params = SimParams()
     model = DiffDriveModel(PROFILE, lag_s=lag)
     node = SimRobot(params, PROFILE, world, model)
     bus = Bus()

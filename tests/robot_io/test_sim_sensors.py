@@ -106,7 +106,7 @@ def _gps(**overrides):
     fixes = list(fixes)
     e, n, _ = geodetic_to_enu(np.array([f.latitude_deg for f in fixes]),
                               np.array([f.longitude_deg for f in fixes]),
-                              params.datum_latitude_deg, params.datum_longitude_deg,
+                              *gps.datum,
                               np.array([f.altitude_m for f in fixes]))
     return gps, fixes, np.stack([e - 10.0, n + 20.0], axis=1)
 

@@ -50,5 +50,8 @@ def test_map_format_option(shared_data, tmp_path, capsys):
     figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert figures["scans"] == data.count(b"\n")  # the last line, cut short, is skipped
     assert len(figures["problems"]) == 1 and "skipped 1 malformed" in figures["problems"][0]
-    assert cli(["map", str(copy), "--out", str(tmp_path / "b.png")]) == 2  # read as CARMEN
-    assert "no laser scans" in capsys.readouterr().err
+    # without --format an extension that does not tell is the user's to settle, as in replay
+    assert cli(["map", str(copy), "--out", str(tmp_path / "b.png")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot tell the format" in err and "--format" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err

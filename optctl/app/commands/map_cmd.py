@@ -26,6 +26,7 @@ from optctl.core.output import emit
 from optctl.core.robot import MountPose, RobotProfile
 from perception.grid import GridParams
 from perception.lidar_mapper import LidarMapper, LidarMapperParams
+from robot_io.drivers import laser_log_format
 from robot_io.formats import urg
 from robot_io.formats.carmen import CarmenLog
 
@@ -71,15 +72,13 @@ def urg04lx_scans(path: str, args, problems: list[str]) -> Iterator:
 
 
 FORMATS: dict[str, Callable] = {"carmen": carmen_scans, "urg04lx": urg04lx_scans}
-#: file extension -> format when --format is auto (anything else: carmen)
-EXTENSIONS = {".dat": "urg04lx"}
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("log", help="laser log (CARMEN text, plain or .gz; URG-04LX .dat)")
     parser.add_argument("--format", choices=("auto", *FORMATS), default="auto",
                         help="log format (default: from the extension, .dat = urg04lx, "
-                             "else carmen)")
+                             ".log/.gz/.gfs/.clf/.carmen = carmen)")
     parser.add_argument("--out", help="PNG to write (default: LOG's name + .map.png here)")
     parser.add_argument("--resolution", type=float, default=0.05, help="metres per cell")
     parser.add_argument("--max-range", type=float, default=None,
@@ -156,9 +155,8 @@ def write_png(mapper, path: str) -> tuple[int, int]:
 def main(args) -> int:
     if not args.resolution > 0:
         raise UserError(f"--resolution must be > 0, got {args.resolution}")
-    log_format = getattr(args, "format", None) or "auto"
-    if log_format == "auto":
-        log_format = EXTENSIONS.get(Path(args.log).suffix.lower(), "carmen")
+    log_format = laser_log_format(args.log, getattr(args, "format", None) or "auto",
+                                  setting="--format")
     reader = FORMATS[log_format]
     problems: list[str] = []
     start = time.perf_counter()

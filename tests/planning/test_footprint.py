@@ -1,0 +1,130 @@
+"""The footprint policy: the one place that decides whether the body fits (lethal threshold,
+unknown cells, padding and the escape rule), and the one name of its keys."""
+
+import math
+
+import numpy as np
+import pytest
+import sweep_check
+
+from optctl.app.registry import Config
+from optctl.core.config import ConfigError, load_text
+from optctl.core.messages import CSpaceGrid
+from optctl.core.robot import RobotProfile
+from planning import segments as sg
+from planning.footprint import FootprintPolicy, FootprintPolicyParams
+
+RES = 0.05
+PROFILE = RobotProfile()  # 1.0 x 0.6 m, padding 0.1 m
+LIMITS = sg.SegmentLimits(1.0, 1.0, 0.5, 0.5)
+HALF_WIDTH = PROFILE.footprint[0][1]  # 0.3 m
+
+
+def cspace(occupied: np.ndarray) -> CSpaceGrid:
+    return sweep_check.cspace(occupied, PROFILE.inscribed_radius_m, RES)
+
+
+def wall_grid() -> CSpaceGrid:
+    """A 10 x 10 m room with a wall along y = 5.0 .. 5.2 m from x = 1 to 9 m."""
+    occ = np.zeros((200, 200), dtype=bool)
+    occ[:, :2] = occ[:, -2:] = occ[:2, :] = occ[-2:, :] = True
+    occ[100:104, 20:180] = True
+    return cspace(occ)
+
+
+def line(start, length):
+    return (sg.line(*start, length, LIMITS),)
+
+
+def test_inside_the_padding_the_robot_may_leave_but_not_get_closer():
+    grid = wall_grid()
+    policy = FootprintPolicy(PROFILE)
+    # alongside the wall, the bare body 0.07 m clear of it: the 0.1 m padding touches
+    start = (3.0, 5.0 - HALF_WIDTH - 0.07, 0.0)
+    assert policy.hits(grid, np.array([start]))[0]
+    level = policy.fitting_level(grid, start)
+    assert 0 < level < len(policy.ladder) - 1  # some padding still fits, not all of it
+    # along the wall: free for the escape distance, then the full padding applies again
+    along = policy.first_blocked_m(grid, line(start, 3.0))
+    assert policy.escape_m == 1.0 and 1.0 <= along < 1.1
+    # closer: 0.05 rad toward the wall is blocked long before the escape distance ends
+    closer = policy.first_blocked_m(grid, line((start[0], start[1], 0.05), 3.0))
+    assert closer < 0.6
+    # away from it: free all the way
+    assert math.isinf(policy.first_blocked_m(grid, line((start[0], start[1], -0.3), 3.0)))
+    # the same motion not starting at the robot gets no allowance
+    assert policy.blocked_at(grid, line(start, 3.0), first_only=True)[0][0]
+    # the escape distance is a parameter, not a constant
+    short = FootprintPolicy(PROFILE, FootprintPolicyParams(escape_m=0.5))
+    assert 0.5 <= short.first_blocked_m(grid, line(start, 3.0)) < 0.6
+    # no padding ladder without padding: nothing to escape from
+    bare = FootprintPolicy(RobotProfile(footprint_padding_m=0.0))
+    assert len(bare.ladder) == 1 and not bare.hits(grid, np.array([start]))[0]
+
+
+def test_a_robot_whose_bare_body_touches_may_only_get_clear():
+    grid = wall_grid()
+    policy = FootprintPolicy(PROFILE)
+    # facing away from the wall (south), its rear 0.05 m into it
+    touching = (3.0, 5.0 - HALF_WIDTH + 0.05, -math.pi / 2)
+    assert policy.fitting_level(grid, touching) is None
+    assert math.isinf(policy.first_blocked_m(grid, line(touching, 2.0)))  # drives clear
+    # along the wall in contact: the contact never ends, blocked where it is
+    sliding = (3.0, 5.0 - HALF_WIDTH + 0.05, 0.0)
+    assert policy.fitting_level(grid, sliding) is None
+    assert policy.first_blocked_m(grid, line(sliding, 2.0)) == 0.0
+    # clear of the contact, it may not touch again: out, then back toward the wall
+    back = fit_out_and_back(touching)
+    hits, poses = policy.blocked_at(grid, back, from_robot=True)
+    assert hits.any() and not hits[:5].any()
+
+
+def fit_out_and_back(start):
+    """0.6 m out (south), a half turn, 0.6 m back north into the wall."""
+    x, y, psi = start
+    out = sg.line(x, y, psi, 0.6, LIMITS)
+    x1, y1, _ = sg.end_pose(out)
+    turn = sg.spin(x1, y1, psi, math.pi, LIMITS)
+    back = sg.line(x1, y1, psi + math.pi, 0.8, LIMITS)
+    return (out, turn, back)
+
+
+def test_the_lethal_threshold_and_unknown_cells_are_decided_once():
+    cells = np.zeros((60, 60), dtype=np.int8)
+    cells[10:30, 10:30] = 60  # a costly patch
+    cells[35:55, 35:55] = -1  # unknown
+    grid = CSpaceGrid(0.0, RES, 0.0, 0.0, cells)
+    default = FootprintPolicy(PROFILE)
+    assert not default.lethal(grid).any()
+    w = default.cost_weights(grid, cost_weight=1.0)
+    assert w[20, 20] == pytest.approx(1.6) and w[45, 45] == 1.0 and w[0, 0] == 1.0
+    strict = FootprintPolicy(PROFILE, FootprintPolicyParams(lethal_cost=50))
+    assert strict.lethal(grid)[20, 20] and not strict.lethal(grid)[45, 45]
+    assert np.isinf(strict.cost_weights(grid, 1.0)[20, 20])
+    cautious = FootprintPolicy(PROFILE, FootprintPolicyParams(unknown_cost=100))
+    assert cautious.lethal(grid)[45, 45] and not cautious.lethal(grid)[20, 20]
+    assert np.isinf(cautious.cost_weights(grid, 1.0)[45, 45])
+    wary = FootprintPolicy(PROFILE, FootprintPolicyParams(unknown_cost=40))
+    assert wary.cost_weights(grid, 1.0)[45, 45] == pytest.approx(1.4)
+    # the body check reads the same threshold: the robot in the unknown patch
+    inside = np.array([(2.25, 2.25, 0.0)])
+    assert not default.hits(grid, inside)[0] and cautious.hits(grid, inside)[0]
+    # the whole-map obstacles (the lattice's) agree with the lazy check
+    assert cautious.obstacles(grid)[45, 45] and not cautious.obstacles(grid)[36, 36]
+    assert not default.obstacles(grid).any()
+
+
+@pytest.mark.parametrize("old, new", [
+    ("planner.lethal_cost", "footprint.lethal_cost"),
+    ("planner.unknown_is_free", "footprint.unknown_cost"),
+    ("speed_profiler.blocked_cost", "footprint.lethal_cost"),
+    ("speed_profiler.unknown_cost", "footprint.unknown_cost"),
+])
+def test_a_file_setting_a_moved_key_is_told_its_new_place(old, new):
+    section, key = old.split(".")
+    value = "true" if key == "unknown_is_free" else "90"
+    with pytest.raises(ConfigError, match=f"{old}: this key has moved to {new}") as caught:
+        load_text(f"{section}:\n  {key}: {value}\n", Config, "my.yaml")
+    assert caught.value.line == 2
+    config = load_text("footprint:\n  lethal_cost: 90\n  unknown_cost: 100\n", Config)
+    assert (config.footprint.lethal_cost, config.footprint.unknown_cost) == (90, 100)
