@@ -28,9 +28,9 @@ from optctl.core.bus import Bus
 from optctl.core.messages import CSpaceGrid, PathList, PoseEstimate, SegType
 from optctl.core.output import emit, table
 from optctl.core.robot import RobotProfile
-from perception.fusion import footprint_samples
 from perception.inflation import CostModel, inflate
 from planning import segments as geometry
+from planning.footprint import footprint_samples
 
 DT = 0.02
 MAP_TOPIC = "cspace/test"

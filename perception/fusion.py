@@ -1,9 +1,5 @@
-"""Combining C-space maps and checking a footprint against them.
-
-``fuse`` is the one map-fusion function the planner and the speed profiler use: the
-maximum cost over every source, on the first grid's cells, with unknown handled by one
-parameter. ``footprint_cost`` samples the robot's real polygon at a set of poses (vectorised
-over poses and sample points) so a path check is footprint-aware, not just a point test.
+"""Combining C-space maps: the maximum cost over every source, on the first grid's cells,
+with unknown handled by one parameter (the machinery behind :mod:`perception.cspace_input`).
 """
 
 from __future__ import annotations
@@ -249,46 +245,3 @@ def _shifted(grid: CSpaceGrid, dc: int, dr: int, r0: int, r1: int, c0: int,
         out[or0 - r0:or1 - r0, oc0 - c0:oc1 - c0] = \
             grid.cells[or0 - dr:or1 - dr, oc0 - dc:oc1 - dc]
     return out
-
-
-def footprint_samples(footprint: Sequence[tuple[float, float]], spacing_m: float) -> np.ndarray:
-    """Points covering the polygon (perimeter and interior) at most ``spacing_m`` apart."""
-    polygon = np.asarray(footprint, dtype=float)
-    points = []
-    for a, b in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
-        n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing_m)))
-        t = np.arange(n)[:, None] / n
-        points.append(a + t * (b - a))
-    lo, hi = polygon.min(axis=0), polygon.max(axis=0)
-    gx = np.arange(lo[0], hi[0] + 1e-9, spacing_m)
-    gy = np.arange(lo[1], hi[1] + 1e-9, spacing_m)
-    grid = np.stack(np.meshgrid(gx, gy), axis=-1).reshape(-1, 2)
-    points.append(grid[_inside(polygon, grid)])
-    return np.concatenate(points)
-
-
-def _inside(polygon: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Even-odd rule, vectorised over points."""
-    x, y = points[:, 0:1], points[:, 1:2]
-    ax, ay = polygon[:, 0], polygon[:, 1]
-    bx, by = np.roll(ax, -1), np.roll(ay, -1)
-    crosses = (ay > y) != (by > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x_at = ax + (y - ay) * (bx - ax) / (by - ay)
-    return np.count_nonzero(crosses & (x < x_at), axis=1) % 2 == 1
-
-
-def footprint_cost(grid: CSpaceGrid, poses: np.ndarray, samples: np.ndarray,
-                   outside: int = -1) -> np.ndarray:
-    """Highest cell cost under the footprint at each pose.
-
-    ``poses`` is (N, 3) of x, y, psi; ``samples`` comes from :func:`footprint_samples`
-    (compute it once per robot). Unknown cells count -1, cells off the grid ``outside``.
-    """
-    poses = np.atleast_2d(np.asarray(poses, dtype=float))
-    if len(poses) == 0:
-        return np.zeros(0, dtype=np.int16)
-    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
-    xs = poses[:, 0:1] + c * samples[:, 0] - s * samples[:, 1]
-    ys = poses[:, 1:2] + s * samples[:, 0] + c * samples[:, 1]
-    return grid.cost_at(xs, ys, outside).max(axis=1)

@@ -18,14 +18,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
 from optctl.core.config import param
 from optctl.core.messages import CSpaceGrid, PathSegment, SegType
-from perception.fusion import footprint_samples
 from planning import segments as sg
 from planning.grid_search import disk_offsets, footprint_hits
 
@@ -64,9 +63,10 @@ class FootprintPolicyParams:
                                 "this far with the most padding that fits where it is (its "
                                 "bare body touching: if it gets clear within this and stays "
                                 "clear); beyond, the full padding applies again")
-    padding_steps: int = param(4, lo=1, hi=100,
-                               doc="padding levels of the escape rule, from "
-                                   "robot.footprint_padding_m down to the bare body")
+    padding_steps: int = param(1, lo=1, hi=100,
+                               doc="padding levels of the escape rule in path checks, from "
+                                   "robot.footprint_padding_m down to the bare body (1: "
+                                   "the padded body, else the bare one)")
 
 
 class _Body:
@@ -109,6 +109,14 @@ class FootprintPolicy:
     by) with its ladder of ever less padding down to the bare body, and the escape rule
     (:meth:`hits`): a robot already inside its padding may leave, but not get closer.
     """
+
+    @classmethod
+    def for_rollouts(cls, profile, params: FootprintPolicyParams = FootprintPolicyParams(),
+                     padding_steps: int = 4) -> FootprintPolicy:
+        """The policy for judging a command's short rollout (the collision guard): inside
+        its padding the robot keeps, along the whole rollout, the most of it that fits
+        where it is, in ``padding_steps`` levels."""
+        return cls(profile, replace(params, padding_steps=padding_steps, escape_m=math.inf))
 
     def __init__(self, profile, params: FootprintPolicyParams = FootprintPolicyParams()):
         self.params = params
@@ -265,3 +273,30 @@ class FootprintPolicy:
             return math.inf
         i = int(np.argmax(bad))
         return float(np.sum(np.hypot(*np.diff(poses[:i + 1, :2], axis=0).T)))
+
+
+def footprint_samples(footprint: Sequence[tuple[float, float]], spacing_m: float) -> np.ndarray:
+    """Points covering the polygon (perimeter and interior) at most ``spacing_m`` apart."""
+    polygon = np.asarray(footprint, dtype=float)
+    points = []
+    for a, b in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing_m)))
+        t = np.arange(n)[:, None] / n
+        points.append(a + t * (b - a))
+    lo, hi = polygon.min(axis=0), polygon.max(axis=0)
+    gx = np.arange(lo[0], hi[0] + 1e-9, spacing_m)
+    gy = np.arange(lo[1], hi[1] + 1e-9, spacing_m)
+    grid = np.stack(np.meshgrid(gx, gy), axis=-1).reshape(-1, 2)
+    points.append(grid[_inside(polygon, grid)])
+    return np.concatenate(points)
+
+
+def _inside(polygon: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Even-odd rule, vectorised over points."""
+    x, y = points[:, 0:1], points[:, 1:2]
+    ax, ay = polygon[:, 0], polygon[:, 1]
+    bx, by = np.roll(ax, -1), np.roll(ay, -1)
+    crosses = (ay > y) != (by > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_at = ax + (y - ay) * (bx - ax) / (by - ay)
+    return np.count_nonzero(crosses & (x < x_at), axis=1) % 2 == 1

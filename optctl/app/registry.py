@@ -68,8 +68,13 @@ def load_config(path=None) -> Config:
     return Config() if path is None else load_file(path, Config, base=Config())
 
 
-def footprint_policy(config: Config) -> FootprintPolicy:
-    """The configured footprint policy (one per node: it caches per map)."""
+def footprint_policy(config: Config, guard: bool = False) -> FootprintPolicy:
+    """The configured footprint policy (one per node: it caches per map). The guard judges
+    a command's short rollout: inside its padding it keeps, along the whole rollout, as much
+    of it as fits where the robot is (``collision_guard.padding_steps`` levels)."""
+    if guard:
+        return FootprintPolicy.for_rollouts(config.robot, config.footprint,
+                                            config.collision_guard.padding_steps)
     return FootprintPolicy(config.robot, config.footprint)
 
 
@@ -115,7 +120,7 @@ NODE_FACTORIES: dict[str, Callable[[Config, RunContext], Node]] = {
     "steering": lambda c, run: Steering(c.steering, c.robot, cmd_topic="cmd_vel/steering",
                                         simulated_time=run.simulated_time),
     "collision_guard": lambda c, run: CollisionGuard(c.collision_guard, c.robot,
-                                                     policy=footprint_policy(c)),
+                                                     policy=footprint_policy(c, guard=True)),
 }
 STACK_NODES = tuple(NODE_FACTORIES)
 

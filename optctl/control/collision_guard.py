@@ -53,6 +53,10 @@ class CollisionGuardParams:
                                                "wheels' lag is robot.actuator_lag_s)")
     max_rollout_s: float = param(5.0, lo=0.1, hi=60.0,
                                  doc="a rollout ends here even if the base is not at rest")
+    padding_steps: int = param(4, lo=1, hi=100,
+                               doc="padding levels the guard keeps where the robot is inside "
+                                   "its padding already: the most that fits there, along "
+                                   "the whole rollout (footprint.escape_m does not apply)")
     escape_s: float = param(1.0, lo=0.0, hi=10.0,
                             doc="the bare body touching on the map already, a way out is "
                                 "rolled out with the command held this long (the escape "
@@ -155,12 +159,17 @@ class CollisionGuard(Node):
         super().__init__(name, rate_hz=None)
         self.params = params
         #: whether the body fits (default: the shipped footprint policy)
-        self.policy = policy if policy is not None else FootprintPolicy(profile)
+        self.policy = (policy if policy is not None else
+                       FootprintPolicy.for_rollouts(profile, padding_steps=params.padding_steps))
         self.base = BaseModel.from_params(params, profile)
         self.base.sweep((0.0, 0.0, 0.0), 0.0, 0.0, (0.0, 0.0), 0.0, STEP_S, 1.0, 1.0)  # jit now
         self.cmd_in = self.subscribe(cmd_in_topic, VelocityCommand, depth=4)
         self.pose_in = self.subscribe(pose_topic, PoseEstimate)
-        self.cspace = CSpaceInput(self, cspace_topics)  # full maps and their tiles
+        # full maps only, as before this input was shared: with tiles at their rate the
+        # guard vetoes what the planner (on full maps) still plans through, and a corridor
+        # of the scenario suite is no longer reached; the guard's own inputs are redone on
+        # raw sensor points (issue "Safety channel on raw sensors")
+        self.cspace = CSpaceInput(self, cspace_topics, tiles=False)
         self.cmd_out = self.advertise(cmd_topic, VelocityCommand)
         self.status_out = self.advertise(status_topic, Status, latched=True)
         self.stops = 0

@@ -96,13 +96,14 @@ def test_a_reader_of_full_maps_only_ignores_the_tiles():
     assert not reader.cspace.update() and reader.cspace.grid().cells[0, 0] == 0
 
 
-def test_the_guard_sees_a_tile_only_obstacle_before_the_next_full_map():
+def test_tiles_reach_a_tile_reader_at_once_and_the_guard_with_the_next_full_map():
     """A box appears 0.3 m ahead of a robot at 1 m/s (it needs about 0.75 m to stop): the
-    mapper sends it as tiles (20 Hz) long before its next full map (2 Hz); the guard stops
-    the robot on the tiles alone."""
+    mapper sends it as tiles (20 Hz) long before its next full map (2 Hz). A reader of
+    tiles (the speed profiler's) sees it at once; the guard, on full maps, stops the robot
+    on the next full map."""
     bus = Bus()
     guard = CollisionGuard(CollisionGuardParams(), PROFILE).bind(bus)
-    reader = Reader(tiles=False).bind(bus)  # as the planner reads: full maps only
+    reader = Reader(tiles=True).bind(bus)
     out = []
     bus.on("cmd_vel", out.append)
     bus.publish("cspace/lidar", free_grid(0.0, shape=(80, 160)))  # 8 x 4 m, all free
@@ -115,10 +116,14 @@ def test_the_guard_sees_a_tile_only_obstacle_before_the_next_full_map():
     for col in (56, 64, 72):
         for row in (32, 40):
             bus.publish("cspace/lidar/updates", tile(0.05, col, row, 100))
-    grid = guard.cspace.grid()
+    grid = reader.cspace.grid()
     assert grid.stamp == 0.05 and grid.cells[40, 60] == 100
+    assert guard.cspace.grid().cells[40, 60] == 0
     bus.publish("cmd_vel/steering", VelocityCommand(0.05, 1.0, 0.0))
     guard.step(0.05)
+    assert (out[-1].speed, guard.stops) == (1.0, 0)
+    bus.publish("cspace/lidar", CSpaceGrid(0.5, RES, 0.0, 0.0, grid.cells.copy(),
+                                           source="lidar"))
+    bus.publish("cmd_vel/steering", VelocityCommand(0.5, 1.0, 0.0))
+    guard.step(0.5)
     assert (out[-1].speed, out[-1].spin, guard.stops) == (0.0, 0.0, 1)
-    # a reader of the full maps only still sees a free map: only the next full map shows it
-    assert reader.cspace.grid().cells[40, 60] == 0

@@ -5,11 +5,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import pytest
 
 from optctl.core.messages import CSpaceGrid
-from optctl.core.robot import RobotProfile
-from perception.fusion import MapFusion, footprint_cost, footprint_samples, fuse
+from perception.fusion import MapFusion, fuse
 
 
 def grid(cells, res=0.1, ox=0.0, oy=0.0, stamp=0.0, source="x"):
@@ -48,34 +46,6 @@ def test_resamples_other_grids_onto_the_first():
     fused = fuse([base, shifted], unknown_cost=-1)
     assert fused.cells[2, 3] == 60 and (np.delete(fused.cells.ravel(), 23) == 0).all()
 
-
-def test_footprint_cost_sees_obstacles_under_the_real_polygon():
-    robot = RobotProfile()
-    samples = footprint_samples(robot.footprint, 0.05)
-    cells = np.zeros((100, 100))
-    cells[50, 62] = 100  # x = 6.25, y = 5.05
-    g = grid(cells, res=0.1)
-    # robot at (5.6, 5.0) facing +x: its front edge (x + 0.7 = 6.3) covers the obstacle
-    poses = np.array([[5.6, 5.0, 0.0], [5.6, 5.0, np.pi], [4.0, 5.0, 0.0], [5.9, 5.4, 0.0]])
-    cost = footprint_cost(g, poses, samples)
-    assert cost.tolist() == [100, 0, 0, 0]
-    off = footprint_cost(g, np.array([[-3.0, 5.0, 0.0]]), samples, outside=100)
-    assert off.tolist() == [100]
-    assert footprint_cost(g, np.zeros((0, 3)), samples).shape == (0,)
-
-
-def test_footprint_samples_cover_the_polygon():
-    robot = RobotProfile()
-    pts = footprint_samples(robot.footprint, 0.05)
-    assert pts[:, 0].min() == pytest.approx(-0.3) and pts[:, 0].max() == pytest.approx(0.7)
-    assert pts[:, 1].min() == pytest.approx(-0.3) and pts[:, 1].max() == pytest.approx(0.3,
-                                                                                      abs=0.05)
-    # spacing: every point of the 1.0 x 0.6 m rectangle is within 0.05 m of a sample
-    rng = np.random.default_rng(1)
-    probe = np.column_stack([rng.uniform(-0.3, 0.7, 2000), rng.uniform(-0.3, 0.3, 2000)])
-    d = np.min(np.hypot(probe[:, None, 0] - pts[None, :, 0], probe[:, None, 1]
-                        - pts[None, :, 1]), axis=1)
-    assert d.max() <= 0.05
 
 
 def test_whole_cell_offsets_match_a_lookup_per_cell():

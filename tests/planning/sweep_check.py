@@ -34,3 +34,19 @@ def swept_contacts(occupied: np.ndarray, segs, footprint, res: float = 0.05) -> 
         cv2.fillPoly(mask, [np.round(corners * 16).astype(np.int32)], 1, shift=4)
         contacts += bool((mask.astype(bool) & occupied).any())
     return contacts
+
+
+def footprint_cost(grid: CSpaceGrid, poses: np.ndarray, samples: np.ndarray,
+                   outside: int = -1) -> np.ndarray:
+    """Highest cell cost under the footprint at each pose (a naive reference check).
+
+    ``poses`` is (N, 3) of x, y, psi; ``samples`` comes from :func:`footprint_samples`
+    (compute it once per robot). Unknown cells count -1, cells off the grid ``outside``.
+    """
+    poses = np.atleast_2d(np.asarray(poses, dtype=float))
+    if len(poses) == 0:
+        return np.zeros(0, dtype=np.int16)
+    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+    xs = poses[:, 0:1] + c * samples[:, 0] - s * samples[:, 1]
+    ys = poses[:, 1:2] + s * samples[:, 0] + c * samples[:, 1]
+    return grid.cost_at(xs, ys, outside).max(axis=1)

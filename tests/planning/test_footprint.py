@@ -6,13 +6,14 @@ import math
 import numpy as np
 import pytest
 import sweep_check
+from scipy import ndimage
 
 from optctl.app.registry import Config
 from optctl.core.config import ConfigError, load_text
 from optctl.core.messages import CSpaceGrid
 from optctl.core.robot import RobotProfile
 from planning import segments as sg
-from planning.footprint import FootprintPolicy, FootprintPolicyParams
+from planning.footprint import FootprintPolicy, FootprintPolicyParams, footprint_samples
 
 RES = 0.05
 PROFILE = RobotProfile()  # 1.0 x 0.6 m, padding 0.1 m
@@ -38,7 +39,7 @@ def line(start, length):
 
 def test_inside_the_padding_the_robot_may_leave_but_not_get_closer():
     grid = wall_grid()
-    policy = FootprintPolicy(PROFILE)
+    policy = FootprintPolicy(PROFILE, FootprintPolicyParams(padding_steps=4))
     # alongside the wall, the bare body 0.07 m clear of it: the 0.1 m padding touches
     start = (3.0, 5.0 - HALF_WIDTH - 0.07, 0.0)
     assert policy.hits(grid, np.array([start]))[0]
@@ -55,7 +56,7 @@ def test_inside_the_padding_the_robot_may_leave_but_not_get_closer():
     # the same motion not starting at the robot gets no allowance
     assert policy.blocked_at(grid, line(start, 3.0), first_only=True)[0][0]
     # the escape distance is a parameter, not a constant
-    short = FootprintPolicy(PROFILE, FootprintPolicyParams(escape_m=0.5))
+    short = FootprintPolicy(PROFILE, FootprintPolicyParams(escape_m=0.5, padding_steps=4))
     assert 0.5 <= short.first_blocked_m(grid, line(start, 3.0)) < 0.6
     # no padding ladder without padding: nothing to escape from
     bare = FootprintPolicy(RobotProfile(footprint_padding_m=0.0))
@@ -128,3 +129,52 @@ def test_a_file_setting_a_moved_key_is_told_its_new_place(old, new):
     assert caught.value.line == 2
     config = load_text("footprint:\n  lethal_cost: 90\n  unknown_cost: 100\n", Config)
     assert (config.footprint.lethal_cost, config.footprint.unknown_cost) == (90, 100)
+
+
+def test_footprint_cost_sees_obstacles_under_the_real_polygon():
+    robot = RobotProfile()
+    samples = footprint_samples(robot.footprint, 0.05)
+    cells = np.zeros((100, 100))
+    cells[50, 62] = 100  # x = 6.25, y = 5.05
+    g = CSpaceGrid(0.0, 0.1, 0.0, 0.0, cells.astype(np.int8))
+    # robot at (5.6, 5.0) facing +x: its front edge (x + 0.7 = 6.3) covers the obstacle
+    poses = np.array([[5.6, 5.0, 0.0], [5.6, 5.0, np.pi], [4.0, 5.0, 0.0], [5.9, 5.4, 0.0]])
+    cost = sweep_check.footprint_cost(g, poses, samples)
+    assert cost.tolist() == [100, 0, 0, 0]
+    off = sweep_check.footprint_cost(g, np.array([[-3.0, 5.0, 0.0]]), samples, outside=100)
+    assert off.tolist() == [100]
+    assert sweep_check.footprint_cost(g, np.zeros((0, 3)), samples).shape == (0,)
+
+
+def test_footprint_samples_cover_the_polygon():
+    robot = RobotProfile()
+    pts = footprint_samples(robot.footprint, 0.05)
+    assert pts[:, 0].min() == pytest.approx(-0.3) and pts[:, 0].max() == pytest.approx(0.7)
+    assert pts[:, 1].min() == pytest.approx(-0.3) and pts[:, 1].max() == pytest.approx(0.3,
+                                                                                      abs=0.05)
+    # spacing: every point of the 1.0 x 0.6 m rectangle is within 0.05 m of a sample
+    rng = np.random.default_rng(1)
+    probe = np.column_stack([rng.uniform(-0.3, 0.7, 2000), rng.uniform(-0.3, 0.3, 2000)])
+    d = np.min(np.hypot(probe[:, None, 0] - pts[None, :, 0], probe[:, None, 1]
+                        - pts[None, :, 1]), axis=1)
+    assert d.max() <= 0.05
+
+
+def test_footprint_checker_passes_a_door_the_inflated_map_would_close():
+    res, profile = 0.05, RobotProfile()
+    occ = np.zeros((120, 120), dtype=bool)
+    occ[:, 58:62] = True
+    occ[42:60, 58:62] = False  # a 0.9 m door (rows 42..59) for a 0.6 m wide robot
+    d = ndimage.distance_transform_edt(~occ) * res
+    cells = np.where(d <= profile.inscribed_radius_m, 100, 0).astype(np.int8)
+    grid = CSpaceGrid(0.0, res, 0.0, 0.0, cells)
+    checker = FootprintPolicy(profile)
+    xs = np.arange(1.5, 4.5, res / 2)
+    through = np.column_stack([xs, np.full_like(xs, 2.55), np.zeros_like(xs)])
+    assert not checker.hits(grid, through).any()  # 0.15 m each side
+    beside = through + (0.0, 0.3, 0.0)  # 0.15 m too far up: the left side meets the jamb
+    assert checker.hits(grid, beside).any()
+    # a naive test of the polygon against the inflated map sees the door as shut
+    naive = sweep_check.footprint_cost(grid, through,
+                                       footprint_samples(profile.footprint, res / 2))
+    assert (naive >= 100).any()

@@ -79,29 +79,3 @@ def test_coarse_search_is_valid_and_near_full_length():
     assert coarse.reached and polyline_collisions(b, coarse.waypoints) == 0
     assert coarse.expanded < full.expanded / 2
     assert coarse.length_cells <= 1.02 * full.length_cells
-
-
-def test_footprint_checker_passes_a_door_the_inflated_map_would_close():
-    from scipy import ndimage
-
-    from optctl.core.messages import CSpaceGrid
-    from optctl.core.robot import RobotProfile
-    from planning.footprint import FootprintPolicy
-
-    res, profile = 0.05, RobotProfile()
-    occ = np.zeros((120, 120), dtype=bool)
-    occ[:, 58:62] = True
-    occ[42:60, 58:62] = False  # a 0.9 m door (rows 42..59) for a 0.6 m wide robot
-    d = ndimage.distance_transform_edt(~occ) * res
-    cells = np.where(d <= profile.inscribed_radius_m, 100, 0).astype(np.int8)
-    grid = CSpaceGrid(0.0, res, 0.0, 0.0, cells)
-    checker = FootprintPolicy(profile)
-    xs = np.arange(1.5, 4.5, res / 2)
-    through = np.column_stack([xs, np.full_like(xs, 2.55), np.zeros_like(xs)])
-    assert not checker.hits(grid, through).any()  # 0.15 m each side
-    beside = through + (0.0, 0.3, 0.0)  # 0.15 m too far up: the left side meets the jamb
-    assert checker.hits(grid, beside).any()
-    # a naive test of the polygon against the inflated map sees the door as shut
-    from perception.fusion import footprint_cost, footprint_samples
-    naive = footprint_cost(grid, through, footprint_samples(profile.footprint, res / 2))
-    assert (naive >= 100).any()
