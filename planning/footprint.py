@@ -230,15 +230,11 @@ class FootprintPolicy:
         out = np.zeros(len(poses), dtype=bool)
         if level is not None:
             out[:n] = self.body_hits(grid, poses[:n], level, first_only, forward[:n])
-        else:  # touching: out of contact (the whole body) within escape_m, then clear
-            clear = next((i for i in range(1, n) if not self.body_hits(
-                grid, poses[i:i + 1], -1)[0]), None)
-            if clear is None:  # no way out: blocked where it is
-                out[:n] = True
-                return self._beyond(grid, poses, forward, n, out, first_only)
-            away = forward[clear:n].copy()
-            away[0] = False  # the whole body where the contact ends
-            out[clear:n] = self.body_hits(grid, poses[clear:n], -1, first_only, away)
+        else:  # touching: out of contact within escape_m, then clear to its end
+            touches = self.body_hits(grid, poses[:n], -1)
+            clear = int(np.argmin(touches))
+            if touches[clear:].any() or self.body_hits(grid, poses[n - 1:n], -1)[0]:
+                out[:n] = True  # no way out: blocked where it is
         return self._beyond(grid, poses, forward, n, out, first_only)
 
     def _beyond(self, grid, poses, forward, n, out, first_only) -> np.ndarray:

@@ -193,10 +193,13 @@ class CollisionGuard(Node):
         moved, or the estimate), the robot keeps the clearance it has; one whose bare body
         touches (pushed) may take a way out, judged on the command held ``escape_s``."""
         poses = self.sweep(grid, pose, command)
-        if self.policy.fitting_level(grid, poses[0]) is None:
+        escaping = self.policy.fitting_level(grid, poses[0]) is None
+        if escaping:
             poses = self.sweep(grid, pose, command, self.params.escape_s)
         hits = self.policy.hits(grid, poses, first_only=True, from_robot=True)
-        return float(np.argmax(hits)) if hits.any() else math.inf
+        if not hits.any():
+            return math.inf
+        return 0.0 if escaping else float(np.argmax(hits))  # a way out that touches again: no
 
     def guard(self, command: VelocityCommand, pose, grid: CSpaceGrid | None
               ) -> tuple[VelocityCommand, str]:

@@ -74,10 +74,13 @@ def test_a_robot_whose_bare_body_touches_may_only_get_clear():
     sliding = (3.0, 5.0 - HALF_WIDTH + 0.05, 0.0)
     assert policy.fitting_level(grid, sliding) is None
     assert policy.first_blocked_m(grid, line(sliding, 2.0)) == 0.0
-    # clear of the contact, it may not touch again: out, then back toward the wall
+    # clear of the contact, it may not touch again: a way out that comes back into the wall
+    # within the escape distance is no way out, blocked where it is
     back = fit_out_and_back(touching)
     hits, poses = policy.blocked_at(grid, back, from_robot=True)
-    assert hits.any() and not hits[:5].any()
+    assert hits[0]
+    travelled = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poses[:, :2], axis=0).T))])
+    assert hits[travelled <= policy.escape_m].all()
 
 
 def fit_out_and_back(start):
