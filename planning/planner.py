@@ -65,6 +65,11 @@ class PlannerParams:
     lattice_resolution_m: float = param(0.1, lo=0.005, hi=1.0,
                                         doc="cell of the heading lattice searched where "
                                             "the footprint must turn in a tight place")
+    give_up_s: float = param(30.0, lo=0.1, hi=86400.0,
+                             doc="the goal (or the start) off the map or inside an "
+                                 "obstacle this long with no new goal and no path found "
+                                 "meanwhile: report gave_up (optctl run then ends, "
+                                 "exit status 3)")
 
 
 @dataclass(frozen=True)
@@ -426,6 +431,7 @@ class PathPlanner(Node):
         self.plans: Counter = Counter()  # reason -> number of plans
         self.last_result: PlanResult | None = None
         self._behind_since: float | None = None
+        self._failing_since: float | None = None  # since when no path could be planned
 
     # -- inputs ---------------------------------------------------------------------------
     def _take_inputs(self) -> tuple[bool, bool]:
@@ -491,6 +497,10 @@ class PathPlanner(Node):
         map_changed, goal_changed = self._take_inputs()
         if self.goal is None:
             return
+        if goal_changed:
+            self._failing_since = None
+        elif self._give_up(now):
+            return
         reason = None
         grid = None
         if goal_changed:
@@ -544,6 +554,21 @@ class PathPlanner(Node):
             self.path = ()
         self._status(now, result.state, result.detail)
 
+    def _give_up(self, now: float) -> bool:
+        """Report ``gave_up`` once the goal (or the start) has been off the map or inside an
+        obstacle for ``give_up_s`` with no path found meanwhile (a new goal starts over).
+        True while given up: nothing to plan until the goal or the map changes."""
+        if self.state == GAVE_UP:
+            return False  # map changes are still tried; a path found clears it
+        if self.state not in NO_WAY or self._failing_since is None:
+            return False
+        if now - self._failing_since < self.params.give_up_s:
+            return False
+        detail = self.last_result.detail if self.last_result is not None else self.state
+        self._status(now, GAVE_UP, f"{detail} (for {self.params.give_up_s:g} s: "
+                                   "gave up)")
+        return True
+
     def _robot_left_behind(self, now: float) -> bool:
         """Has the robot been further than ``robot.max_following_error_m`` from the desired
         pose for ``behind_replan_s``? (Held by the collision guard where the path's turn does not
@@ -567,11 +592,22 @@ class PathPlanner(Node):
         return min(max(c.seg_index, 0), len(self.path) - 1), c.lseg_des
 
     def _status(self, now: float, state: str, detail: str) -> None:
+        if state not in NO_WAY and state != GAVE_UP:
+            self._failing_since = None
+        elif self._failing_since is None:
+            self._failing_since = now
         self.state = state
         counters = tuple(sorted({**{f"plans_{k}": v for k, v in self.plans.items()},
                                  **{f"rejected_{k}": v for k, v in self.rejected.items()},
                                  "paths": self.path_id}.items()))
         self.status_out.publish(Status(now, self.name, state, detail, counters))
+
+
+#: planner states in which no path can be planned until the goal or the map changes
+NO_WAY = frozenset({"goal_off_map", "goal_blocked", "start_off_map", "start_blocked",
+                    "invalid_goal", "invalid_start"})
+#: reported after ``give_up_s`` in one of ``NO_WAY``
+GAVE_UP = "gave_up"
 
 
 def _prefix_by_distance(segments: Sequence[PathSegment], distance_m: float):

@@ -2,7 +2,9 @@
 
 A :class:`BagPlayer` is a driver node: at each step it publishes every recorded message
 whose stamp is due, on the topic it was recorded on. Nodes downstream cannot tell a
-replay from the run that was recorded.
+replay from the run that was recorded: a map recorded as keyframes and tiles is played as
+the run published it, the full grid at every keyframe and the mapper's tiles between
+(:func:`robot_io.recording.live_messages`).
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 from optctl.core.node import Node
-from robot_io.recording import read_bag
+from robot_io.recording import UPDATES_SUFFIX, live_messages
 
 
 class BagPlayer(Node):
@@ -18,9 +20,10 @@ class BagPlayer(Node):
                  name: str = "bag_player"):
         super().__init__(name, rate_hz=rate_hz)
         self.topics = tuple(sorted(t.lstrip("/") for t in topics))
-        self._outputs = {t: self.advertise(t, object, latched=t.startswith("cspace/"))
+        self._outputs = {t: self.advertise(t, object, latched=t.startswith("cspace/")
+                                           and not t.endswith(UPDATES_SUFFIX))
                          for t in self.topics}
-        self._messages = read_bag(bag, self.topics) if self.topics else iter(())
+        self._messages = live_messages(bag, self.topics) if self.topics else iter(())
         self._pending = next(self._messages, None)
         self.played: dict[str, int] = {}
         self.done = self._pending is None

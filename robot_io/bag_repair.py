@@ -8,9 +8,11 @@ only written at close, so neither rosbags nor an indexed MCAP reader opens the b
 
 :func:`scan_mcap` reads such a file front to back with the ``mcap`` package's stream
 reader (no summary needed) and keeps every record up to the first incomplete or corrupt
-one; :func:`repair_bag` writes those messages, in their original order and byte for byte,
-to a new rosbag2 bag (rosbags' writer: a valid MCAP with summary and footer, plus the
-``metadata.yaml`` rosbags reads). The damaged bag is never modified.
+one (chunks compressed with zstd or lz4 are decompressed and checked against their CRC);
+:func:`repair_bag` writes those messages, in their original order and byte for byte, to a
+new rosbag2 bag (rosbags' writer: a valid MCAP with summary and footer, plus the
+``metadata.yaml`` rosbags reads) whose chunks are compressed as the damaged bag's were.
+The damaged bag is never modified.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from rosbags.rosbag2.metadata import parse_qos
 
 from optctl.core.errors import FormatError, UserError
 from robot_io import ros
+from robot_io.recording import set_chunk_compression
 
 #: the type hash rosbag2 wants for a type our typestore does not know (none of ours)
 UNKNOWN_HASH = "RIHS01_" + "0" * 64
@@ -42,6 +45,7 @@ class Recovered:
     channels: dict  # id -> mcap Channel
     messages: list = field(default_factory=list)  # mcap Message records
     chunks: int = 0
+    compressions: Counter = field(default_factory=Counter)  # chunk compression -> chunks
     complete: bool = False  # the footer was reached: nothing was lost
     good_bytes: int = 0  # end of the last complete record
     stop_reason: str = ""
@@ -55,7 +59,16 @@ class Recovered:
                 "start_s": min(stamps) * 1e-9 if stamps else None,
                 "end_s": max(stamps) * 1e-9 if stamps else None,
                 "bytes": self.size_bytes, "bytes_lost": self.size_bytes - self.good_bytes,
-                "stop_reason": self.stop_reason, "topics": dict(sorted(counts.items()))}
+                "stop_reason": self.stop_reason, "topics": dict(sorted(counts.items())),
+                "types": {channel.topic.lstrip("/"): self.schemas[channel.schema_id].name
+                          for channel in self.channels.values()
+                          if channel.schema_id in self.schemas},
+                "compression": self.compression}
+
+    @property
+    def compression(self) -> str:
+        """The chunks' compression ("none", "zstd", "lz4"; several joined by commas)."""
+        return ",".join(sorted(name or "none" for name in self.compressions)) or "none"
 
 
 def mcap_file(path: str | Path) -> Path:
@@ -107,7 +120,9 @@ def scan_mcap(path: str | Path) -> Recovered:
                         if item.channel_id not in result.channels:
                             raise FormatError(f"message on undeclared channel {item.channel_id}")
                         result.messages.append(item)
-                result.chunks += isinstance(record, Chunk)
+                if isinstance(record, Chunk):
+                    result.chunks += 1
+                    result.compressions[record.compression] += 1
                 result.good_bytes = stream.position
                 if isinstance(record, Footer):
                     result.complete = True
@@ -142,6 +157,9 @@ def repair_bag(path: str | Path, out: str | Path | None = None) -> dict:
     writer = Writer(target, version=8, storage_plugin=StoragePlugin.MCAP)
     writer.open()
     try:
+        if recovered.compressions:  # as the damaged bag's chunks (the most used, if mixed)
+            name = recovered.compressions.most_common(1)[0][0] or "none"
+            set_chunk_compression(writer, name if name in ("zstd", "lz4") else "none")
         connections = {}
         for channel_id, channel in sorted(recovered.channels.items()):
             schema = recovered.schemas.get(channel.schema_id)

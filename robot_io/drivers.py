@@ -66,15 +66,18 @@ def _sensor_backends(drivers: DriversParams) -> dict[str, str]:
 
 
 def simulate(drivers: DriversParams, profile: RobotProfile, sim: SimParams, world,
-             seed: int = 0, start=None, datum: tuple[float, float] | None = None
-             ) -> Simulation:
+             seed: int = 0, start=None, datum: tuple[float, float] | None = None,
+             goals=()) -> Simulation:
     """The simulator with the sensors ``drivers`` sets to ``sim``: the one place it is wired.
-    ``datum``: the world origin's (latitude, longitude), None: the simulator's own site."""
+    ``datum``: the world origin's (latitude, longitude), None: the simulator's own site;
+    ``goals`` (each with ``alternatives`` or x, y, psi) are checked against the world as the
+    start is."""
     if world is None:
         raise UserError("the sim backends need a world (give --world)")
     backends = _sensor_backends(drivers)
     sensors = tuple(name for name in SENSORS if backends[name] == "sim")
-    return build_simulation(world, profile, sim, seed, start, sensors=sensors, datum=datum)
+    return build_simulation(world, profile, sim, seed, start, sensors=sensors, datum=datum,
+                            goals=goals)
 
 
 def build_drivers(drivers: DriversParams, profile: RobotProfile, sim: SimParams | None = None,

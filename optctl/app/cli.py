@@ -2,17 +2,26 @@
 
 Each command module has ``add_arguments(parser)`` and ``main(args) -> int`` and is imported
 only when it is the one asked for, so ``optctl --help`` and quick commands start fast. A
-:class:`~optctl.errors.UserError` becomes one line on stderr and exit status 2.
+:class:`~optctl.errors.UserError` becomes one line on stderr and exit status 2. A reader
+that stops early (``optctl config | head -3``) ends the command quietly with status 141,
+as ``cat`` and other tools killed by SIGPIPE do (128 + 13), so ``set -o pipefail`` sees
+what it sees for them.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.metadata
 import logging
+import os
 import sys
 
 from optctl.core.errors import UserError
+
+#: exit status when the reader of standard output has gone (128 + SIGPIPE, as a shell
+#: reports a tool that SIGPIPE ended)
+BROKEN_PIPE_STATUS = 141
 
 #: command name -> (module under optctl.commands, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -27,6 +36,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("replay", "re-run chosen nodes on the inputs recorded in a bag"),
     "report": ("report", "draw a recorded run (map, paths, trajectory, speeds) as PNG"),
     "bag": ("bag", "inspect a recorded bag, or repair one whose recorder was killed"),
+    "warmup": ("warmup", "compile the numba kernels now (~1 min, once) rather than in the "
+               "first run"),
 }
 
 
@@ -40,12 +51,31 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="optctl", description="optctl: an optimization-centric "
                      "mobile-robot navigation stack")
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (module, summary) in COMMANDS.items():
         command = sub.add_parser(name, help=summary, description=summary)
         command.set_defaults(_module=module)
         _load(module).add_arguments(command)
     return parser
+
+
+def _version() -> str:
+    try:
+        return importlib.metadata.version("optctl")
+    except importlib.metadata.PackageNotFoundError:  # a source tree that is not installed
+        return "unknown (not installed)"
+
+
+def _stdout_gone() -> int:
+    """The reader of stdout closed it: point stdout at devnull so the interpreter's final
+    flush cannot raise again, and exit quietly (the standard recipe in Python's docs)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout has no file descriptor (captured by a test)
+        pass
+    return BROKEN_PIPE_STATUS
 
 
 def _load(module: str):
@@ -61,7 +91,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(_load(args._module).main(args) or 0)
+        status = int(_load(args._module).main(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
+        return status
+    except BrokenPipeError:
+        return _stdout_gone()
     except UserError as problem:
         print(f"optctl {args.command}: {problem}", file=sys.stderr)
         return 2

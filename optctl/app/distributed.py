@@ -18,6 +18,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import replace
 
+from optctl.app.monitor import MONITOR_TOPICS
 from optctl.app.registry import STACK_NODES, Config, build_node
 from optctl.app.stack import Progress, build_stack, run_context, summarize
 from optctl.core.config import dump
@@ -33,11 +34,13 @@ from robot_io.transport import ZenohBridge
 CHILD_NODES = ("lidar_mapper", "sonar_mapper", "planner")
 
 
-def bridge_topics(nodes: Sequence[Node]) -> tuple[tuple[str, ...], tuple[str, ...],
-                                                 tuple[str, ...]]:
-    """(export, import, latched) topics for a process running ``nodes``."""
+def bridge_topics(nodes: Sequence[Node], observed: Sequence[str] = ()
+                  ) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
+    """(export, import, latched) topics for a process running ``nodes``; ``observed``:
+    topics something other than a node reads here (the run monitor), imported too unless
+    produced here."""
     produced = {t for n in nodes for t in n.outputs}
-    consumed = {t for n in nodes for t in n.inputs}
+    consumed = {t for n in nodes for t in n.inputs} | set(observed)
     latched = {t for n in nodes for t, out in n.outputs.items() if out.latched}
     imports = consumed - produced
     latched |= {t for t in imports if t.startswith("cspace/") or t in (
@@ -47,8 +50,8 @@ def bridge_topics(nodes: Sequence[Node]) -> tuple[tuple[str, ...], tuple[str, ..
 
 def add_bridge(executor: RealTimeExecutor, config: Config, nodes: Sequence[Node],
                listen: tuple[str, ...] | None = None,
-               connect: tuple[str, ...] | None = None):
-    export, import_, latched = bridge_topics(nodes)
+               connect: tuple[str, ...] | None = None, observed: Sequence[str] = ()):
+    export, import_, latched = bridge_topics(nodes, observed)
     params = config.transport
     if listen is not None:
         params = replace(params, listen=listen)
@@ -72,8 +75,9 @@ def run_distributed(config: Config, world, goals, start, options) -> dict:
     local = replace(options, realtime=True, distributed=False, vision=False, epoch_s=epoch)
     stack = build_stack(config, world, goals, start, local, node_names=local_names)
     executor = stack.executor
+    # the run monitor reads the child's planner status (plans, state, gave_up) too
     bridge = add_bridge(executor, config, list(executor.nodes), listen=(endpoint,),
-                        connect=())
+                        connect=(), observed=MONITOR_TOPICS)
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as config_file:
         config_file.write(dump(config))
     child_cmd = [sys.executable, "-m", "optctl", "node", *CHILD_NODES, "--connect", endpoint,

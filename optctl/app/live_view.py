@@ -9,6 +9,7 @@ the loop. Binds to 127.0.0.1 unless told otherwise.
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any
 
 import numpy as np
@@ -53,6 +54,8 @@ class FoxgloveView:
             raise UserError(f"Foxglove server cannot listen on {host}:{port}: {problem}") \
                 from None
         self.port = self.server.port
+        self.url = f"ws://{host}:{self.port}"
+        print(f"optctl: Foxglove live view on {self.url}", file=sys.stderr, flush=True)
         self.scan = LaserScanChannel("/scan")
         self.map = GridChannel("/map")
         self.pose = PoseInFrameChannel("/pose")

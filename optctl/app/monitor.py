@@ -29,6 +29,12 @@ class GoalRecord:
     final_path: PathList | None = None
 
 
+#: what the monitor listens to, in the order of its handlers (a process that runs the
+#: monitor without the nodes that publish these must import them, see ``distributed``)
+MONITOR_TOPICS = ("sim/ground_truth", "pose_actual", "crawler_des_state", "pose_goal",
+                  "path_list", "goal_publisher/status", "planner/status", "steering/status")
+
+
 def _lateral(x: float, y: float, state: CrawlerState) -> float:
     """Signed offset of (x, y) from the desired pose, across the desired heading."""
     return (-(x - state.x_des) * math.sin(state.psi_des)
@@ -46,6 +52,8 @@ class RunMonitor:
     max_lateral_error_m: float = 0.0
     lateral_samples: int = 0
     planner_state: str = "idle"
+    planner_detail: str = ""
+    gave_up: bool = False  # the planner reported ``gave_up`` (no way to the goal)
     planner_states: dict[str, int] = field(default_factory=dict)
     replans: int = 0
     plans: int = 0
@@ -62,14 +70,11 @@ class RunMonitor:
     max_tracking_error_m: float = 0.0  # the estimate's lateral offset: what steering sees
 
     def attach(self, bus: Bus) -> RunMonitor:
-        bus.on("sim/ground_truth", self._truth)
-        bus.on("pose_actual", self._pose)
-        bus.on("crawler_des_state", self._crawler)
-        bus.on("pose_goal", self._goal)
-        bus.on("path_list", self._path)
-        bus.on("goal_publisher/status", self._goal_status)
-        bus.on("planner/status", self._planner_status)
-        bus.on("steering/status", self._steering_status)
+        handlers = dict(zip(MONITOR_TOPICS, (
+            self._truth, self._pose, self._crawler, self._goal, self._path,
+            self._goal_status, self._planner_status, self._steering_status), strict=True))
+        for topic, handler in handlers.items():
+            bus.on(topic, handler)
         return self
 
     def _truth(self, truth: GroundTruth) -> None:
@@ -129,6 +134,8 @@ class RunMonitor:
 
     def _planner_status(self, status: Status) -> None:
         self.planner_state = status.state
+        self.planner_detail = status.detail
+        self.gave_up |= status.state == "gave_up"
         self.planner_states[status.state] = self.planner_states.get(status.state, 0) + 1
         counters = dict(status.counters)
         self.plans = sum(v for k, v in counters.items() if k.startswith("plans_"))
@@ -144,7 +151,21 @@ class RunMonitor:
                 and now - self.stopped_since_s >= self.partial_stall_s)
 
     def finished(self, now: float) -> bool:
-        return self.done or self.unreachable(now)
+        return self.done or self.gave_up or self.unreachable(now)
+
+    def result(self, now: float, collisions: int | None) -> tuple[str, str]:
+        """(result, reason) of the run so far: ``collision`` (any contact, whatever else
+        happened), ``reached`` (every goal), ``unreachable`` (a partial path with the robot
+        stopped at its end, or the planner gave up), else ``timeout``."""
+        if collisions:
+            return "collision", f"{collisions} collision(s) with the world"
+        if self.goal_count and self.reached >= self.goal_count:
+            return "reached", f"all {self.goal_count} goal(s) reached"
+        if self.gave_up or self.unreachable(now):
+            why = self.planner_detail or "no path to the goal"
+            return "unreachable", f"goal {self.reached + 1}/{self.goal_count}: {why}"
+        return "timeout", (f"time limit reached at {now:.1f} s with {self.reached}/"
+                           f"{self.goal_count} goal(s) reached")
 
     def optimal_time_ratio(self, profile) -> float | None:
         """Worst (time to reach a goal) / (time-optimal traversal of the final path to it)."""

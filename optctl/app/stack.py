@@ -31,6 +31,10 @@ class StackOptions:
     duration_s: float = 600.0
     realtime: bool = False
     record: str | None = None
+    record_topics: tuple[str, ...] = ()  # regular expressions (BagRecorder include/exclude)
+    record_exclude: tuple[str, ...] = ()
+    record_compression: str = "zstd"
+    record_full_maps: bool = False
     foxglove: bool = False
     foxglove_port: int = 8765
     distributed: bool = False
@@ -76,7 +80,7 @@ def build_stack(config: Config, world, goals: Sequence, start, options: StackOpt
     simulation = None
     if kind == "sim":
         simulation = simulate(config.drivers, config.robot, config.sim, world, options.seed,
-                              start, datum=config.datum.point)
+                              start, datum=config.datum.point, goals=goals)
         drivers = simulation.nodes
     else:
         drivers = build_drivers(config.drivers, config.robot, config.sim, world, options.seed)
@@ -99,7 +103,11 @@ def build_stack(config: Config, world, goals: Sequence, start, options: StackOpt
     if simulation is not None:  # config.faults: injected around devices and topics
         inject_faults(config, stack, options.seed)
     if options.record:
-        recorder = BagRecorder(options.record).attach(bus)
+        recorder = BagRecorder(options.record, include=options.record_topics,
+                               exclude=options.record_exclude,
+                               compression=options.record_compression,
+                               full_maps=options.record_full_maps,
+                               clock="wall" if realtime else "simulated").attach(bus)
         stack.closers.append(recorder.close)
         stack.outputs.append(options.record)
     if options.foxglove:
@@ -164,11 +172,13 @@ class Progress:
 def summarize(stack: Stack, config: Config, sim_time_s: float, wall_s: float) -> dict:
     monitor = stack.monitor
     ratio = monitor.optimal_time_ratio(config.robot)
+    collisions = (None if stack.simulation is None
+                  else max(monitor.collisions, stack.simulation.collisions))
+    result, reason = monitor.result(sim_time_s, collisions)
     return {
         "goals": monitor.goal_count,
         "reached": monitor.reached,
-        "collisions": (None if stack.simulation is None
-                       else max(monitor.collisions, stack.simulation.collisions)),
+        "collisions": collisions,
         "sim_time_s": round(sim_time_s, 3),
         "wall_time_s": round(wall_s, 3),
         "real_time_factor": round(sim_time_s / wall_s, 2) if wall_s > 0 else None,
@@ -179,9 +189,11 @@ def summarize(stack: Stack, config: Config, sim_time_s: float, wall_s: float) ->
         "plans": monitor.plans,
         "optimal_time_ratio": None if ratio is None else round(ratio, 3),
         "fallbacks": monitor.fallbacks,
-        "unreachable": monitor.unreachable(sim_time_s),
+        "unreachable": monitor.gave_up or monitor.unreachable(sim_time_s),
         "partial_reported": monitor.planner_states.get("partial", 0) > 0,
         "planner_state": monitor.planner_state,
+        "result": result,  # reached, unreachable, timeout or collision (the exit status)
+        "reason": reason,
         "node_failures": dict(stack.executor.failures.counts),
         "outputs": list(stack.outputs),
     }
@@ -219,10 +231,11 @@ def run_stack(config: Config, world, goals, start, options: StackOptions) -> dic
 
 
 def summary_text(summary: dict) -> str:
-    verdict = ("all goals reached" if summary["reached"] == summary["goals"]
-               else "goal unreachable (partial path)" if summary.get("unreachable")
-               else "stopped before reaching every goal")
-    rows = {k: v for k, v in summary.items() if k not in ("outputs", "node_failures")}
+    verdict = summary.get("reason") or (
+        "all goals reached" if summary["reached"] == summary["goals"]
+        else "stopped before reaching every goal")
+    rows = {k: v for k, v in summary.items() if k not in ("outputs", "node_failures",
+                                                           "reason")}
     text = table(rows, title=f"optctl run: {verdict}")
     if summary.get("node_failures"):
         text += "\nnode failures: " + ", ".join(f"{k} x{v}" for k, v in

@@ -3,13 +3,16 @@
 Every value is checked against the schema in :mod:`optctl.params`: an unknown key, a wrong
 type or an out-of-range value raises :class:`ConfigError` naming the key, the file and the
 line, which the CLI prints as one line before it exits with status 2. Only YAML's safe
-loader is used. Keys left out keep the shipped defaults (DESIGN.md §7).
+loader is used (:class:`SafeLoader`, which also reads YAML 1.2 numbers such as ``1e-4``).
+Keys left out keep the shipped defaults (DESIGN.md §7).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
+import re
 import types
 import typing
 from pathlib import Path
@@ -41,6 +44,21 @@ MOVED_KEYS: dict[str, str] = {
     "goal_publisher.datum_latitude_deg": "datum.latitude_deg",
     "goal_publisher.datum_longitude_deg": "datum.longitude_deg",
 }
+
+
+class SafeLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` (no tags beyond the safe ones) that also reads YAML 1.2 floats.
+
+    PyYAML follows YAML 1.1, whose floats need a dot and a signed exponent, so ``1e-4``,
+    ``1e9`` and ``2.5e3`` would be strings ("expected a number"). Every float YAML 1.1
+    reads is read the same way; integers stay integers."""
+
+
+#: YAML 1.2 floats that YAML 1.1's rule misses: an exponent without a dot or without a sign
+#: (``1e-4``, ``1e9``, ``2.5e3``, ``1.E5``); checked after the 1.1 rule, never matches an int
+_FLOAT_12 = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$")
+SafeLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12,
+                                 list("-+.0123456789"))
 
 
 class ConfigError(UserError):
@@ -108,8 +126,7 @@ class _Reader:
                 if full in MOVED_KEYS:
                     raise self.error(full, f"this key has moved to {MOVED_KEYS[full]}",
                                      key_node)
-                known = ", ".join(sorted(fields))
-                raise self.error(full, f"unknown key (known keys: {known})", key_node)
+                raise self.error(full, _unknown_key(str(name), key, fields), key_node)
             if name in seen:
                 raise self.error(full, "key given twice", key_node)
             seen.add(name)
@@ -192,10 +209,18 @@ class _Reader:
                 raise self.error(key, f"must be <= {hi:g}, got {item:g}", node)
 
 
+def _unknown_key(name: str, section: str, fields) -> str:
+    """"unknown key", with the closest real key when one is near (a typo) or else them all."""
+    close = difflib.get_close_matches(name, list(fields), n=1, cutoff=0.75)
+    if close:
+        return f"unknown key; did you mean {section + '.' if section else ''}{close[0]}?"
+    return f"unknown key (known keys: {', '.join(sorted(fields))})"
+
+
 def load_text(text: str, schema: type, file: str | None = None, base: Any = None) -> Any:
     """Validate YAML ``text`` against dataclass ``schema``; ``base`` supplies the defaults."""
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        root = yaml.compose(text, Loader=SafeLoader)
     except yaml.YAMLError as problem:
         mark = getattr(problem, "problem_mark", None)
         line = mark.line + 1 if mark is not None else None

@@ -10,7 +10,10 @@ import json
 import math
 import sys
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
+
+from optctl.core.errors import UserError
 
 
 def _plain(value: Any) -> Any:
@@ -50,3 +53,40 @@ def emit(figures: Any, as_json: bool, text: str | None = None, stream=None) -> N
     if as_json:
         print(json.dumps(_plain(figures), separators=(",", ":")), file=stream)
     stream.flush()
+
+
+#: the file types matplotlib writes without extras (``--plot``, ``report --out``)
+FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
+
+
+def output_file(path: str | Path, option: str, suffixes: tuple[str, ...] = (".png",)) -> Path:
+    """Check a file a command is about to write, before any work: not an existing folder,
+    its folder exists, its extension is one of ``suffixes`` (the writer picks the format by
+    it); a mistake is a :class:`UserError` naming ``option``, the path and the fix."""
+    path = Path(path)
+    kinds = " or ".join([", ".join(suffixes[:-1]), suffixes[-1]] if len(suffixes) > 1
+                        else suffixes)
+    if path.is_dir():
+        raise UserError(f"{option} {path}: is a folder; give a file name, e.g. "
+                        f"{path / ('out' + suffixes[0])}")
+    if path.suffix.lower() not in suffixes:
+        what = f"extension {path.suffix!r}" if path.suffix else "no extension"
+        raise UserError(f"{option} {path}: {what}; expected a {kinds} file name")
+    parent = path.parent
+    if not parent.is_dir():
+        state = "is not a folder" if parent.exists() else "does not exist"
+        raise UserError(f"{option} {path}: folder {parent} {state}")
+    return path
+
+
+def output_folder(path: str | Path, option: str) -> Path:
+    """Create the folder a command writes into (and its parents) or say why it cannot."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{option} {path}: is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as problem:
+        raise UserError(f"{option} {path}: cannot create the folder: "
+                        f"{problem.strerror or problem}") from None
+    return path

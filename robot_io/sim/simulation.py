@@ -70,12 +70,34 @@ def _as_pose(start) -> Pose2D:
     return Pose2D(x=float(x), y=float(y), psi=float(rest[0]) if rest else 0.0)
 
 
+def check_goal(world: World, profile: RobotProfile, goal) -> None:
+    """Refuse (UserError) a goal (x, y, tolerance_m) outside the world's bounds, or where the
+    robot cannot stand within its tolerance at any heading: every footprint holds the
+    inscribed disk, so a centre within ``tolerance_m`` of the goal puts a disk of radius
+    inscribed - tolerance about the goal under the body; that one touching an obstacle,
+    no such pose fits (never refuses a goal the robot can reach)."""
+    x, y = float(goal.x), float(goal.y)
+    xmin, ymin, xmax, ymax = world.bounds
+    if not (xmin <= x <= xmax and ymin <= y <= ymax):
+        raise UserError(f"goal ({x:g}, {y:g}) is outside world {world.name!r} (x {xmin:g} "
+                        f"to {xmax:g}, y {ymin:g} to {ymax:g})")
+    tolerance = float(getattr(goal, "tolerance_m", 0.0) or 0.0)
+    # a 16-gon inside that circle (a point's worth at least)
+    r = max(profile.inscribed_radius_m - tolerance, 1e-3) * math.cos(math.pi / 16)
+    a = np.arange(16) * (math.pi / 8)
+    if world.collides(np.column_stack((x + r * np.cos(a), y + r * np.sin(a))), 0.0):
+        raise UserError(f"goal ({x:g}, {y:g}) is inside an obstacle of world "
+                        f"{world.name!r}: the robot cannot stand within {tolerance:g} m of "
+                        "it")
+
+
 def build_simulation(world: World, profile: RobotProfile, params: SimParams, seed: int = 0,
                      start=None, sensors: tuple[str, ...] = SENSORS,
-                     datum: tuple[float, float] | None = None) -> Simulation:
+                     datum: tuple[float, float] | None = None, goals=()) -> Simulation:
     """The simulator's nodes for ``world``, robot at ``start`` (Pose2D or (x, y[, psi]);
     default: the world's start pose). ``sensors`` picks from ``SENSORS``. The world's origin
-    lies at ``datum`` (latitude, longitude; None: ``SIM_DATUM``)."""
+    lies at ``datum`` (latitude, longitude; None: ``SIM_DATUM``). ``goals`` are refused as
+    a start is (see :func:`check_goal`)."""
     unknown = set(sensors) - set(SENSORS)
     if unknown:
         raise UserError(f"unknown simulated sensor(s): {', '.join(sorted(unknown))}")
@@ -85,6 +107,9 @@ def build_simulation(world: World, profile: RobotProfile, params: SimParams, see
     if world.collides_pose(profile.footprint, pose.x, pose.y, pose.psi, 0.0):
         raise UserError(f"start pose ({pose.x:g}, {pose.y:g}, {pose.psi:g}) puts the robot's "
                         f"footprint into an obstacle of world {world.name!r}")
+    for goal in goals:
+        for alternative in getattr(goal, "alternatives", (goal,)):
+            check_goal(world, profile, alternative)
     streams = np.random.SeedSequence(seed).spawn(len(COMPONENTS))
     rngs = {name: np.random.default_rng(s) for name, s in zip(COMPONENTS, streams, strict=True)}
     model = DiffDriveModel(profile, wheel_noise=params.wheel_slip_noise, rng=rngs["robot"])

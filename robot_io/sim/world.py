@@ -93,8 +93,9 @@ class World:
                  dynamic: Sequence[MovingObstacle] = (), start: Pose2D | None = None,
                  goals: Sequence[Goal] = (),
                  bounds: tuple[float, float, float, float] | None = None):
-        if not grid_resolution_m > 0:
-            raise UserError(f"grid resolution must be > 0 m, got {grid_resolution_m}")
+        if not (grid_resolution_m > 0 and math.isfinite(grid_resolution_m)):
+            raise UserError(f"grid resolution must be a finite number > 0 m, got "
+                            f"{grid_resolution_m}")
         self.name = name
         self.grid = (np.ascontiguousarray(grid, dtype=np.uint8) if grid is not None
                      else _NO_GRID)
@@ -312,13 +313,23 @@ def builtin_worlds() -> list[str]:
 
 def load_world(source: str | Path | None = None, resolution_m: float | None = None) -> World:
     """A world from a file (``.yaml``/``.yml`` scene, ``.map``, ``.png``/``.pgm``/image)
-    or a shipped world's name; None gives the default IGVC-like course."""
+    or a shipped world's name; None gives the default IGVC-like course. ``resolution_m``
+    (``--resolution``) is for a ``.map`` or an image only: a scene sets its own."""
+    if resolution_m is not None and not (resolution_m > 0 and math.isfinite(resolution_m)):
+        raise UserError(f"--resolution must be a finite number of metres per cell > 0, "
+                        f"got {resolution_m}")
     if source is None:
         source = DEFAULT_WORLD
     path = Path(source)
     if not path.exists() and str(source) in builtin_worlds():
         path = WORLDS_DIR / f"{source}.yaml"
+    if path.is_dir():
+        raise UserError(f"{source}: is a folder, not a world file (a .yaml scene, a MovingAI "
+                        ".map, a PNG/PGM image or a shipped world's name)")
     if path.suffix.lower() in (".yaml", ".yml"):
+        if resolution_m is not None:
+            raise UserError(f"--resolution {resolution_m:g} is for a .map or image world; "
+                            f"the scene {source} sets its own (drop --resolution)")
         return World.from_scene(read_scene(path), base_dir=path.parent)
     if not path.exists():
         known = ", ".join(builtin_worlds())

@@ -14,10 +14,11 @@ from optctl.core.bus import Bus
 from optctl.core.robot import RobotProfile
 
 
-def test_a_websocket_client_receives_a_scan():
+def test_a_websocket_client_receives_a_scan(capsys):
     import websockets
 
     view = FoxgloveView(RobotProfile(), port=0)
+    assert f"ws://127.0.0.1:{view.port}" in capsys.readouterr().err  # where to connect
     bus = Bus()
     view.attach(bus)
 

@@ -144,3 +144,31 @@ def test_a_datum_needs_both_coordinates():
     with pytest.raises(ConfigError) as caught:
         load_text("datum:\n  latitude_deg: 41.5\n", Config, "d.yaml", base=Config())
     assert caught.value.key == "datum" and "longitude_deg" in str(caught.value)
+
+
+@pytest.mark.parametrize("text,value", [("1e-4", 1e-4), ("1E1", 10.0), ("2.5e0", 2.5),
+                                        (".5", 0.5), ("+1e+0", 1.0), ("1.0e-1", 0.1)])
+def test_yaml_1_2_numbers_are_numbers(text, value):
+    config = load_text(f"robot:\n  max_accel_mps2: {text}\n", Config, base=Config())
+    assert config.robot.max_accel_mps2 == value
+
+
+def test_integers_stay_integers_and_words_stay_words():
+    assert load_text("sim:\n  lidar:\n    beams: 361\n", Config, base=Config()).sim.lidar.beams \
+        == 361
+    with pytest.raises(ConfigError, match="expected a number, got '1e'"):
+        load_text("robot:\n  max_accel_mps2: 1e\n", Config, base=Config())
+
+
+def test_unknown_key_near_a_real_one_says_did_you_mean():
+    with pytest.raises(ConfigError) as caught:
+        load_text("robot:\n  max_sped_mps: 1.0\n", Config, "r.yaml", base=Config())
+    assert "robot.max_sped_mps: unknown key; did you mean robot.max_speed_mps?" \
+        in str(caught.value)
+    assert caught.value.line == 2
+
+
+def test_a_moved_key_still_names_its_new_place():
+    with pytest.raises(ConfigError, match="planner.lethal_cost: this key has moved to "
+                                          "footprint.lethal_cost"):
+        load_text("planner:\n  lethal_cost: 90\n", Config, base=Config())

@@ -185,6 +185,26 @@ def test_bad_goals_give_a_clear_status(goal, state):
     assert statuses[-1].state == state and not paths
 
 
+def test_a_blocked_goal_is_given_up_after_give_up_s_and_a_new_goal_starts_over():
+    """On a robot there is no world to check a goal against up front: the planner says
+    ``goal_blocked`` and, after ``give_up_s`` with no path, ``gave_up`` (the run ends)."""
+    bus, node, paths, statuses = _node(PlannerParams(give_up_s=2.0))
+    occ = room()
+    occ[90:110, 90:110] = True
+    bus.publish("pose_actual", PoseEstimate(0.0, 1.5, 5.0, 0.0))
+    bus.publish("cspace/lidar", cspace(occ))
+    bus.publish("pose_goal", PoseGoal(0.0, 1, (Goal(5.0, 5.0),)))
+    for k in range(19):  # 10 Hz for 1.9 s
+        node.step(0.1 * k)
+    assert node.state == "goal_blocked"
+    node.step(2.0)
+    assert statuses[-1].state == "gave_up" and "inside an obstacle" in statuses[-1].detail
+    assert not paths
+    bus.publish("pose_goal", PoseGoal(2.1, 2, (Goal(8.0, 8.0),)))  # a new goal: progress
+    node.step(2.1)
+    assert statuses[-1].state == "ok" and paths
+
+
 def test_goal_tolerance_moves_goal_and_says_so():
     occ = room()
     occ[90:110, 90:110] = True

@@ -120,3 +120,6 @@ def test_distributed_run_reaches_the_goal_over_zenoh(capsys):
     assert summary["processes"] == 2
     assert summary["reached"] == 1 and summary["collisions"] == 0
     assert summary["zenoh_messages"]["received"] > 0
+    # the monitor (this process) sees the child's planner status: plans and state
+    assert summary["plans"] > 0 and summary["planner_state"] == "ok"
+    assert summary["result"] == "reached"

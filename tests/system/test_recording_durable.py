@@ -110,7 +110,8 @@ def reference(tmp_path_factory) -> list[tuple[str, int, bytes]]:
     bag = tmp_path_factory.mktemp("ref") / "ref"
     done = subprocess.run([*RUN, "--duration", "5", "--record", str(bag)],
                           capture_output=True, timeout=120)
-    assert done.returncode == 0, done.stderr.decode()
+    # 5 s reach no goal of the course: status 3 (timeout), the bag closed cleanly all the same
+    assert done.returncode == 3, done.stderr.decode()
     return _messages(_mcap(bag))
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,8 +13,9 @@ from optctl.app.cli import main
 from optctl.app.registry import Config
 from optctl.app.stack import StackOptions, run_stack
 from optctl.core.messages import Goal
-from robot_io.recording import bag_summary, read_bag
-from robot_io.sim.world import default_world, load_world
+from robot_io.recording import bag_summary, live_messages, read_bag
+from robot_io.sim.scene import Pose2D, Wall
+from robot_io.sim.world import World, default_world, load_world
 
 
 def _last_json(text: str) -> dict:
@@ -51,7 +53,11 @@ def test_recorded_bag_lists_the_topics_with_sensible_counts(recorded):
     assert 590 <= counts["scan"] <= 602
     assert 395 <= counts["cmd_vel"] <= 402 and 395 <= counts["pose_actual"] <= 402
     assert counts["path_list"] >= 1
-    assert 14 <= counts["cspace/lidar"] <= 18 and counts["cspace/sonar"] >= 14
+    # the maps are kept as keyframes: the first grid (and any grown one) whole, then tiles;
+    # rebuilt, they are the grids the mappers published at 2 Hz
+    assert 1 <= counts["cspace/lidar"] <= 3 and counts["cspace/lidar/updates"] > 100
+    rebuilt = Counter(t for t, _, _ in live_messages(bag, ["cspace/lidar", "cspace/sonar"]))
+    assert 14 <= rebuilt["cspace/lidar"] <= 18 and rebuilt["cspace/sonar"] >= 14
     assert 15 <= counts["camera/image"] <= 17  # the simulated camera at 2 Hz
     types = bag_summary(bag)["types"]
     assert types["scan"] == "sensor_msgs/msg/LaserScan"
@@ -135,19 +141,25 @@ def test_truncated_bag_is_a_clear_error(recorded, tmp_path, capsys):
 
 
 def test_unreachable_goal_is_reported_partial_without_collision():
-    from robot_io.sim.scene import Pose2D, Wall
-    from robot_io.sim.world import World
-
-    pen = [((8, 3), (11, 3)), ((11, 3), (11, 6)), ((11, 6), (8, 6)), ((8, 6), (8, 3))]
+    # a closed pen 2.5 m ahead, on 16 m maps: an unreachable goal makes every (re)plan search
+    # all the map's free and unknown cells, and the default 40 m maps have 6x as many
+    pen = [((4, 1.5), (7, 1.5)), ((7, 1.5), (7, 4.5)), ((7, 4.5), (4, 4.5)),
+           ((4, 4.5), (4, 1.5))]
     walls = [Wall(start=a, end=b, thickness_m=0.2) for a, b in pen]
-    world = World(name="pen", walls=walls, start=Pose2D(x=1.5, y=4.5, psi=0.0),
-                  bounds=(0.0, 0.0, 14.0, 9.0))
-    summary = run_stack(Config(), world, [Goal(9.5, 4.5)], None,
-                        StackOptions(duration_s=60.0))
+    world = World(name="pen", walls=walls, start=Pose2D(x=1.5, y=3.0, psi=0.0),
+                  bounds=(0.0, 0.0, 9.0, 6.0))
+    config = Config()
+    config = replace(config, **{
+        section: replace(getattr(config, section),
+                         grid=replace(getattr(config, section).grid, initial_size_m=16.0))
+        for section in ("lidar_mapper", "sonar_mapper", "vision_mapper")})
+    summary = run_stack(config, world, [Goal(5.5, 3.0)], None,
+                        StackOptions(duration_s=45.0))
     assert summary["reached"] == 0 and summary["collisions"] == 0
-    # "partial" is reported; later, walls not seen again fade to unknown (forgetting) and
-    # the planner may try again, which is what a robot in a changing world should do
-    assert summary["partial_reported"]
+    # "partial" is reported (after ~30 s, once the pen's far side is seen) and held; later,
+    # walls not seen again fade to unknown (forgetting) and the planner may try again,
+    # which is what a robot in a changing world should do
+    assert summary["partial_reported"] and summary["planner_state"] == "partial"
 
 
 def test_default_world_goals_are_the_run_goals():

@@ -22,7 +22,7 @@ import numpy as np
 from scipy import ndimage
 
 from optctl.core.errors import FormatError, UserError
-from optctl.core.output import emit
+from optctl.core.output import emit, output_file
 from optctl.core.robot import MountPose, RobotProfile
 from perception.grid import GridParams
 from perception.lidar_mapper import LidarMapper, LidarMapperParams
@@ -155,6 +155,8 @@ def write_png(mapper, path: str) -> tuple[int, int]:
 def main(args) -> int:
     if not args.resolution > 0:
         raise UserError(f"--resolution must be > 0, got {args.resolution}")
+    out = str(output_file(args.out, "--out")) if args.out else \
+        f"{Path(args.log).name.split('.')[0]}.map.png"
     log_format = laser_log_format(args.log, getattr(args, "format", None) or "auto",
                                   setting="--format")
     reader = FORMATS[log_format]
@@ -169,7 +171,6 @@ def main(args) -> int:
     start = time.perf_counter()
     mapper.cspace.full_refresh()
     inflate_ms = (time.perf_counter() - start) * 1e3
-    out = args.out or f"{Path(args.log).name.split('.')[0]}.map.png"
     width, height = write_png(mapper, out)
     for problem in problems:
         print(f"warning: {problem}")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 from optctl.app.distributed import run_nodes
-from optctl.app.registry import load_config
+from optctl.app.registry import STACK_NODES, load_config
 from optctl.core.output import emit
 from robot_io.sim.world import load_world
 
@@ -26,9 +26,7 @@ def _endpoints(values):
 
 def add_arguments(parser) -> None:
     parser.add_argument("names", nargs="+", metavar="NAME",
-                        help="nodes: sim, pose_estimator, lidar_mapper, sonar_mapper, "
-                        "vision_mapper, goal_publisher, planner, crawler, speed_profiler, "
-                        "steering")
+                        help=f"nodes: sim, {', '.join(STACK_NODES)}")
     parser.add_argument("--listen", action="append", metavar="ENDPOINT",
                         help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 "
                         "(repeatable; 'none' for no listener)")

@@ -3,7 +3,8 @@
 Point robot, no inflation, 8-connected semantics without corner cutting. Each query runs the
 planner's search (JPS, string pulling) and segment fitting (lines and spins: a point robot
 has no turn radius); the path is then checked by an independent dense sampler and its length
-compared with the scenario's optimal 8-connected length.
+compared with the scenario's optimal 8-connected length (``RATIO_NOTE``: a ratio below 1 is
+expected, not an error).
 """
 
 from __future__ import annotations
@@ -14,14 +15,20 @@ import time
 import numpy as np
 
 from optctl.core.errors import UserError
-from optctl.core.output import emit
+from optctl.core.output import emit, table
 from planning import segments as sg
 from planning.fitting import fit_segments
 from planning.grid_search import GridSearch, polyline_collisions, weights_from_blocked
 from robot_io.formats.movingai import read_map, read_scen, spread
 
+#: why ``mean_length_ratio`` is usually below 1: printed under the figures and in --help
+RATIO_NOTE = ("length ratio = our path length / the scenario's optimal 8-connected length; "
+              "below 1 because any-angle (string-pulled) paths are shorter than the best "
+              "8-connected path")
+
 
 def add_arguments(parser) -> None:
+    parser.epilog = RATIO_NOTE
     parser.add_argument("map", help="a MovingAI .map file")
     parser.add_argument("--scen", required=True, help="its .scen file")
     parser.add_argument("--limit", type=int, default=None,
@@ -78,5 +85,5 @@ def main(args) -> int:
             raise UserError(f"{args.scen}:{s.line}: scenario is for a {s.width}x{s.height} map, "
                             f"{args.map} is {width}x{height}")
     figures = run(blocked, spread(scenarios, args.limit))
-    emit(figures, args.json)
+    emit(figures, args.json, text=f"{table(figures)}\n({RATIO_NOTE})")
     return 0

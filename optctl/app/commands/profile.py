@@ -3,7 +3,30 @@
 PATH is a YAML segment list or a rosbag2 bag (its last ``/path_list`` message). Limits come
 from the configuration (``--config``). Prints the traversal time of our profile, of toppra
 alone and of the seed's simple ramp, where each limit is active, and how far the ramp breaks
-the lateral-acceleration, spin and wheel limits. The YAML format::
+the lateral-acceleration, spin and wheel limits. The YAML format is ``SEGMENT_FORMAT``
+(``optctl profile --help`` prints it).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from optctl.app.registry import load_config
+from optctl.control.speed_plan import Limits, limit_violations, plan, ramp_plan, toppra_time_s
+from optctl.core.config import SafeLoader
+from optctl.core.errors import FormatError, UserError
+from optctl.core.messages import SegType
+from optctl.core.output import FIGURE_SUFFIXES, emit, output_file, table
+from planning import segments as sg
+from robot_io.recording import read_bag
+
+LIMIT_KEYS = ("max_speed", "max_spin", "max_accel", "max_decel")
+SEGMENT_FORMAT = """\
+A segment list is a YAML file (lengths in metres, angles in radians):
 
     start: {x: 0.0, y: 0.0, psi: 0.0}          # optional, default the origin
     segments:                                  # each may add max_speed, max_spin,
@@ -12,28 +35,15 @@ the lateral-acceleration, spin and wheel limits. The YAML format::
       - {type: spin, angle: -1.57}             # > 0 counter-clockwise
 """
 
-from __future__ import annotations
-
-from pathlib import Path
-
-import numpy as np
-import yaml
-
-from optctl.app.registry import load_config
-from optctl.control.speed_plan import Limits, limit_violations, plan, ramp_plan, toppra_time_s
-from optctl.core.errors import FormatError, UserError
-from optctl.core.messages import SegType
-from optctl.core.output import emit, table
-from planning import segments as sg
-from robot_io.recording import read_bag
-
-LIMIT_KEYS = ("max_speed", "max_spin", "max_accel", "max_decel")
-
 
 def add_arguments(parser) -> None:
-    parser.add_argument("path", help="a YAML segment list or a rosbag2 bag with /path_list")
+    parser.epilog = SEGMENT_FORMAT
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter  # keep the example's lines
+    parser.add_argument("path", help="a YAML segment list (format below) or a rosbag2 bag "
+                        "with /path_list")
     parser.add_argument("--config", help="a YAML configuration (robot limits)")
-    parser.add_argument("--plot", metavar="FILE", help="write speed and spin plots (PNG)")
+    parser.add_argument("--plot", metavar="FILE", help="write speed and spin plots (PNG, "
+                        ".svg or .pdf); spin is signed, > 0 counter-clockwise")
     parser.add_argument("--json", action="store_true", help="print figures as JSON last")
 
 
@@ -52,7 +62,7 @@ def load_segments(path: str, robot):
 
 def _from_yaml(path: Path, robot):
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+        doc = yaml.load(path.read_text(encoding="utf-8"), Loader=SafeLoader)
     except FileNotFoundError:
         raise UserError(f"{path}: file not found") from None
     except yaml.YAMLError as problem:
@@ -94,6 +104,8 @@ def _from_yaml(path: Path, robot):
 
 
 def main(args) -> int:
+    if args.plot:
+        output_file(args.plot, "--plot", FIGURE_SUFFIXES)
     robot = load_config(args.config).robot
     segments = load_segments(args.path, robot)
     limits = Limits.from_robot(robot)
@@ -129,7 +141,9 @@ def main(args) -> int:
 
 def _plot(path: str, segments, ours, ramp, limits) -> None:
     """Speed and spin against path position (with their limits and the simple ramp) and
-    against time. Spin on lines and arcs is curvature x speed; on spins it is the profile."""
+    against time. Spin is signed (> 0 counter-clockwise, REP-103): on lines and arcs it is
+    curvature x speed, on spins the profile with the spin's direction; the spin limit is
+    drawn on both sides."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -145,18 +159,20 @@ def _plot(path: str, segments, ours, ramp, limits) -> None:
         v, vr = m.speed_at(s), r.speed_at(s)
         x = offset + s
         if m.is_spin:
-            spin, spin_r, speed, speed_r = v, vr, 0 * v, 0 * v
+            turn = np.array([1.0 if g.curvature >= 0 else -1.0 for g in segs])
+            spin, spin_r, speed, speed_r = turn * v, turn * vr, 0 * v, 0 * v
         else:
-            kappa = np.array([abs(g.curvature) if g.seg_type == SegType.ARC else 0.0
+            kappa = np.array([g.curvature if g.seg_type == SegType.ARC else 0.0
                               for g in segs])
             spin, spin_r, speed, speed_r = kappa * v, kappa * vr, v, vr
             ax_v.plot(x, m.cap[j], ":", color="gray", label="speed cap" if first else None)
-        spin_cap = [min(g.max_spin, limits.max_spin_radps) for g in segs]
+        spin_cap = np.array([min(g.max_spin, limits.max_spin_radps) for g in segs])
         ax_v.plot(x, speed, color="C0", label="ours" if first else None)
         ax_v.plot(x, speed_r, "--", color="C1", label="simple ramp" if first else None)
         ax_w.plot(x, spin, color="C0", label="ours" if first else None)
         ax_w.plot(x, spin_r, "--", color="C1", label="simple ramp" if first else None)
         ax_w.plot(x, spin_cap, ":", color="gray", label="spin limit" if first else None)
+        ax_w.plot(x, -spin_cap, ":", color="gray")
         dt = np.diff(s) * 2 / np.maximum(v[1:] + v[:-1], 1e-9)
         t = t0 + np.concatenate([[0.0], np.cumsum(dt)])
         ax_t.plot(t, speed, color="C0", label="speed (m/s)" if first else None)
@@ -165,7 +181,7 @@ def _plot(path: str, segments, ours, ramp, limits) -> None:
         t0 = float(t[-1])
         first = False
     ax_v.set_ylabel("speed (m/s)")
-    ax_w.set_ylabel("spin (rad/s)")
+    ax_w.set_ylabel("spin (rad/s, > 0 left)")
     ax_w.set_xlabel("path position (m; radians on spins)")
     ax_t.set_xlabel("time (s)")
     ax_t.set_ylabel("speed, spin")

@@ -3,7 +3,9 @@ the inputs recorded in a bag, in simulated time, and compare their outputs with 
 
 The nodes' inputs that the chosen nodes do not produce themselves are played from the bag
 at their recorded stamps; for every output topic also in the bag the summary gives both
-message counts, and for C-space maps the share of cells of the last map that agree.
+message counts, and for C-space maps the share of cells of the last map that agree. The
+recorded side is what the recorded run published (:func:`robot_io.recording.live_messages`:
+a map kept as keyframes and tiles is rebuilt into the full grid of every keyframe).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from optctl.core.executors import SimExecutor
 from optctl.core.messages import CSpaceGrid
 from optctl.core.output import emit
 from robot_io.bag_player import BagPlayer
-from robot_io.recording import BagRecorder, bag_summary, read_bag
+from robot_io.recording import BagRecorder, bag_summary, live_messages
 
 
 def add_arguments(parser) -> None:
@@ -31,12 +33,16 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", action="store_true")
 
 
-def _last_grids(bag: str, topics) -> dict:
+def _recorded(bag: str, topics) -> tuple[dict, dict]:
+    """(messages per topic, last full grid per map topic) as the recorded run published
+    them (a map kept as keyframes: its rebuilt grids)."""
+    counts: dict[str, int] = {}
     last = {}
-    for topic, _, message in read_bag(bag, topics):
+    for topic, _, message in live_messages(bag, topics):
+        counts[topic] = counts.get(topic, 0) + 1
         if isinstance(message, CSpaceGrid):
             last[topic] = message
-    return last
+    return counts, last
 
 
 def main(args) -> int:
@@ -58,7 +64,7 @@ def main(args) -> int:
     for node in nodes:
         executor.add(node)
     outputs = sorted(produced & set(recorded["topics"]))
-    recorded_grids = _last_grids(args.bag, [t for t in outputs if t.startswith("cspace/")])
+    recorded_counts, recorded_grids = _recorded(args.bag, outputs)
     last: dict[str, CSpaceGrid] = {}
     counts: dict[str, int] = {}
 
@@ -81,7 +87,7 @@ def main(args) -> int:
             recorder.close()
     comparison = {}
     for topic in outputs:
-        row = {"recorded": recorded["topics"][topic], "replayed": counts.get(topic, 0)}
+        row = {"recorded": recorded_counts.get(topic, 0), "replayed": counts.get(topic, 0)}
         if topic in recorded_grids and topic in last:
             a, b = recorded_grids[topic], last[topic]
             same_frame = a.cells.shape == b.cells.shape and (a.origin_x, a.origin_y) == (

@@ -1,6 +1,7 @@
 """``optctl report BAG [--out PNG] [--config FILE] [--json]``: a picture of a recorded run.
 
-Left: the last C-space map, every planned path (lines green, arcs orange, spins as red
+Left: the last C-space map (the LIDAR's where recorded: its last full grid with every tile
+recorded after it patched in), every planned path (lines green, arcs orange, spins as red
 circles at their pivot), the driven trajectory (ground truth where recorded, else the
 pose estimate) and the goals. Right: speed and spin against time with the profile's limits.
 """
@@ -14,14 +15,15 @@ import numpy as np
 from optctl.app.registry import load_config
 from optctl.core import messages as m
 from optctl.core.messages import SegType
-from optctl.core.output import emit
+from optctl.core.output import FIGURE_SUFFIXES, emit, output_file, table
 from planning.segments import sample
-from robot_io.recording import read_bag
+from robot_io.recording import UPDATES_SUFFIX, MapReplica, live_messages
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("bag", help="a rosbag2 folder written by `optctl run --record`")
-    parser.add_argument("--out", help="PNG to write (default: BAG/report.png)")
+    parser.add_argument("--out", help="PNG (or .svg, .pdf) to write (default: "
+                        "BAG/report.png)")
     parser.add_argument("--config", help="YAML configuration whose limits to draw")
     parser.add_argument("--json", action="store_true")
 
@@ -30,11 +32,11 @@ def collect(bag: str) -> dict:
     """What the report draws, read once from the bag."""
     data: dict = {"grid": None, "paths": {}, "truth": [], "pose": [], "cmd": [], "goals": {},
                   "counts": {}}
-    for topic, stamp, message in read_bag(bag):
+    maps: dict[str, MapReplica] = {}  # the last full grid of each map, its tiles patched in
+    for topic, stamp, message in live_messages(bag):
         data["counts"][topic] = data["counts"].get(topic, 0) + 1
-        if isinstance(message, m.CSpaceGrid) and topic.startswith("cspace/") and (
-                data["grid"] is None or topic == "cspace/lidar"):
-            data["grid"] = message
+        if isinstance(message, m.CSpaceGrid | m.CSpaceTile) and topic.startswith("cspace/"):
+            maps.setdefault(topic.removesuffix(UPDATES_SUFFIX), MapReplica()).apply(message)
         elif isinstance(message, m.PathList):
             data["paths"][message.path_id] = message
         elif isinstance(message, m.GroundTruth):
@@ -45,6 +47,10 @@ def collect(bag: str) -> dict:
             data["cmd"].append((stamp, message.speed, message.spin))
         elif isinstance(message, m.PoseGoal):
             data["goals"][message.goal_id] = message
+    grids = {topic: replica.grid() for topic, replica in maps.items()
+             if replica.base is not None}
+    data["grid"] = grids["cspace/lidar"] if "cspace/lidar" in grids else next(
+        iter(grids.values()), None)
     return data
 
 
@@ -135,13 +141,26 @@ def draw(data: dict, profile, out: Path) -> None:
     plt.close(fig)
 
 
+def report_text(figures: dict) -> str:
+    """The figures as a table, the message counts one ``topic  count`` line each (bus
+    names, as ``optctl bag info`` lists them)."""
+    text = table({k: v for k, v in figures.items() if k not in ("messages", "outputs")},
+                 "optctl report")
+    counts = figures["messages"]
+    width = max((len(topic) for topic in counts), default=0)
+    lines = [f"  {topic:<{width}}  {count}" for topic, count in sorted(counts.items())]
+    text += f"\nmessages ({sum(counts.values())} on {len(counts)} topics):\n" + "\n".join(lines)
+    return text + "\nwrote: " + ", ".join(figures["outputs"])
+
+
 def main(args) -> int:
+    out = output_file(args.out, "--out", FIGURE_SUFFIXES) if args.out else \
+        Path(args.bag) / "report.png"
     profile = load_config(args.config).robot
     data = collect(args.bag)
-    out = Path(args.out) if args.out else Path(args.bag) / "report.png"
     draw(data, profile, out)
     figures = {"bag": str(args.bag), "plans": len(data["paths"]),
                "trajectory_points": len(data["truth"] or data["pose"]),
                "commands": len(data["cmd"]), "messages": data["counts"], "outputs": [str(out)]}
-    emit(figures, args.json)
+    emit(figures, args.json, text=report_text(figures))
     return 0

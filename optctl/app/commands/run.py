@@ -6,12 +6,14 @@ otherwise); the summary and, with ``--json``, one JSON object go to stdout.
 
 from __future__ import annotations
 
+import argparse
 import math
 import signal
 import sys
 import threading
 
 from optctl.app.distributed import run_distributed
+from optctl.app.kernels import announce_compilation
 from optctl.app.registry import load_config
 from optctl.app.stack import StackOptions, run_stack, summary_text
 from optctl.core.errors import UserError
@@ -33,10 +35,32 @@ def _floats(text: str, name: str, counts: tuple[int, ...]) -> tuple[float, ...]:
     return values
 
 
+#: exit status of ``optctl run`` per summary ``result`` (2 is a user's mistake, 130 Ctrl-C)
+EXIT_STATUS = {"reached": 0, "unreachable": 3, "timeout": 3, "collision": 4}
+
+EXIT_HELP = """\
+exit status (the summary's "result" and "reason" say which):
+  0    every goal reached, no collision (result: reached)
+  2    a mistake in the command or its files: one line on stderr, nothing run (a goal
+       or start outside the simulated world or inside an obstacle is one)
+  3    a goal not reached: unreachable (the planner found no way, or reported the goal
+       off its map or blocked for planner.give_up_s) or timeout (--duration passed)
+  4    the robot touched an obstacle (result: collision), whether or not it arrived
+  130  interrupted (Ctrl-C, SIGTERM)"""
+
+
 def add_arguments(parser) -> None:
+    parser.epilog = EXIT_HELP
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.add_argument("--world", help="a world: .yaml scene, MovingAI .map, PNG/PGM "
-                        "occupancy image, or a shipped world's name (default: igvc)")
-    parser.add_argument("--resolution", type=float, help="metres per cell of a .map or image")
+                        "occupancy image, or a shipped world's name (default: igvc). A "
+                        ".map or image needs --resolution; its row 0 (the top) is north "
+                        "(max y), column 0 is west, the bottom-left corner is at (0, 0); "
+                        "image pixels darker than 128 (of 255) are occupied, as is every .map "
+                        "cell but . G S")
+    parser.add_argument("--resolution", type=float,
+                        help="metres per cell of a .map or image (not for a .yaml scene, "
+                        "whose grid sets its own)")
     parser.add_argument("--goal", action="append", metavar="X,Y[,PSI]",
                         help="a goal (repeatable: a sequence); default: the world's goals")
     parser.add_argument("--start", metavar="X,Y,PSI", help="start pose (default: world's)")
@@ -50,9 +74,22 @@ def add_arguments(parser) -> None:
     parser.add_argument("--realtime", action="store_true",
                         help="run on the wall clock, a thread per node")
     parser.add_argument("--record", metavar="BAG", help="record every topic to a rosbag2 "
-                        "(MCAP) folder")
+                        "(MCAP) folder; maps as keyframes + tiles (see --full-maps)")
+    parser.add_argument("--topics", nargs="+", metavar="REGEX", default=(),
+                        help="with --record: only the topics one of these regular "
+                        "expressions matches whole (slash optional: '/cspace/.*' or "
+                        "'scan')")
+    parser.add_argument("--exclude", nargs="+", metavar="REGEX", default=(),
+                        help="with --record: leave out the topics these match whole")
+    parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd",
+                        help="with --record: MCAP chunk compression (default zstd)")
+    parser.add_argument("--full-maps", action="store_true",
+                        help="with --record: every full C-space grid (2 Hz, ~1 MB each), "
+                        "not the first grid and its update tiles")
     parser.add_argument("--foxglove", action="store_true",
-                        help="serve a Foxglove WebSocket live view on 127.0.0.1")
+                        help="serve a Foxglove WebSocket live view on 127.0.0.1 (its "
+                        "ws:// address goes to stderr); without --realtime a simulated run "
+                        "may end before a viewer connects")
     parser.add_argument("--foxglove-port", type=int, default=8765)
     parser.add_argument("--distributed", action="store_true",
                         help="run simulator+control and mapping+planning as two processes "
@@ -110,9 +147,13 @@ def main(args) -> int:
     world = load_world(args.world, args.resolution)
     start, goals = mission_from_args(args, world)
     options = StackOptions(seed=args.seed, duration_s=args.duration, realtime=args.realtime,
-                           record=args.record, foxglove=args.foxglove,
+                           record=args.record, record_topics=tuple(args.topics),
+                           record_exclude=tuple(args.exclude),
+                           record_compression=args.compression,
+                           record_full_maps=args.full_maps, foxglove=args.foxglove,
                            foxglove_port=args.foxglove_port, distributed=args.distributed,
                            progress=None if args.quiet else sys.stderr)
+    announce_compilation(options.progress)  # a cold numba cache: ~1 min before t=0
     previous = _interrupt_on_signals()
     try:
         run = run_distributed if options.distributed else run_stack
@@ -121,4 +162,4 @@ def main(args) -> int:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     emit(summary, args.json, text=summary_text(summary))
-    return 0
+    return EXIT_STATUS[summary["result"]]

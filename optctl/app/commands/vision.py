@@ -16,7 +16,7 @@ import cv2
 from optctl.app.registry import load_config
 from optctl.core.camera_model import load_intrinsics
 from optctl.core.errors import UserError
-from optctl.core.output import emit
+from optctl.core.output import emit, output_folder
 from perception.vision.detectors import detect_all, draw_overlay
 from perception.vision.mapper import detector_settings
 
@@ -36,9 +36,7 @@ def main(args) -> int:
     settings = detector_settings(params)
     colour = (params.color_hsv_lo, params.color_hsv_hi) if params.detect_color else None
     intr = load_intrinsics(args.camera) if args.camera else None
-    overlay_dir = Path(args.overlay) if args.overlay else None
-    if overlay_dir is not None:
-        overlay_dir.mkdir(parents=True, exist_ok=True)
+    overlay_dir = output_folder(args.overlay, "--overlay") if args.overlay else None
     results, lines = [], []
     for name in args.images:
         image = cv2.imread(name, cv2.IMREAD_COLOR) if Path(name).is_file() else None
