@@ -27,10 +27,11 @@ import numpy as np
 
 from optctl.app.registry import Config
 from optctl.core.camera_model import Intrinsics, intrinsics_for
+from optctl.core.geometry import points_to_world
 from optctl.core.messages import Image
 from optctl.core.output import emit, table
 from optctl.core.robot import MountPose, RobotProfile
-from perception.vision.mapper import VisionMapper, VisionMapperParams, _to_world
+from perception.vision.mapper import VisionMapper, VisionMapperParams
 from robot_io.sim.camera import CameraRenderer
 from robot_io.sim.world import default_world
 
@@ -123,9 +124,9 @@ def stage_ms(mapper: VisionMapper, frames) -> dict[str, float]:
         t0 = time.perf_counter()
         det = mapper.detect(frame)
         t1 = time.perf_counter()
-        hits = _to_world(mapper.ground_hits(det), pose)
+        hits = points_to_world(mapper.ground_hits(det), pose)
         t2 = time.perf_counter()
-        seen = _to_world(mapper.view_points, pose)
+        seen = points_to_world(mapper.view_points, pose)
         mapper._accumulate(seen, hits, pose)
         t3 = time.perf_counter()
         detect.append(t1 - t0)

@@ -116,10 +116,15 @@ class FootprintPolicy:
         """The policy for judging a command's short rollout (the collision guard): inside
         its padding the robot keeps, along the whole rollout, the most of it that fits
         where it is, in ``padding_steps`` levels."""
-        return cls(profile, replace(params, padding_steps=padding_steps, escape_m=math.inf))
+        return cls(profile, replace(params, padding_steps=padding_steps, escape_m=math.inf),
+                   touching_may_leave=True)
 
-    def __init__(self, profile, params: FootprintPolicyParams = FootprintPolicyParams()):
+    def __init__(self, profile, params: FootprintPolicyParams = FootprintPolicyParams(), *,
+                 touching_may_leave: bool = False):
         self.params = params
+        #: a robot whose bare body touches may take a way out (the guard, judging a held
+        #: command); path checks leave it where it is, for the guard and a replan
+        self.touching_may_leave = touching_may_leave
         self.lethal_cost = int(params.lethal_cost)
         self.unknown_cost = int(params.unknown_cost)
         self.unknown_is_free = self.unknown_cost < self.lethal_cost
@@ -213,8 +218,10 @@ class FootprintPolicy:
         rule where the padded footprint already touches there (a map update, or the
         estimate moved): the padding cannot be kept, but the robot may not get closer. For
         the first ``escape_m`` of the motion the footprint with the most padding that fits
-        at the start must fit; if even the bare body touches, the motion may go only if it
-        gets the bare body clear within ``escape_m`` and keeps it clear. Beyond
+        at the start must fit; if even the bare body touches, the motion is blocked where it
+        is, unless the policy lets a touching robot leave (``touching_may_leave``, the
+        guard's): then it may go if it gets the bare body clear within ``escape_m`` and
+        keeps it clear. Beyond
         ``escape_m`` the full padding applies again.
         """
         poses = np.ascontiguousarray(np.atleast_2d(poses), dtype=np.float64)
@@ -230,6 +237,8 @@ class FootprintPolicy:
         out = np.zeros(len(poses), dtype=bool)
         if level is not None:
             out[:n] = self.body_hits(grid, poses[:n], level, first_only, forward[:n])
+        elif not self.touching_may_leave:
+            out[:n] = True  # the bare body touches: blocked where it is
         else:  # touching: out of contact within escape_m, then clear to its end
             touches = self.body_hits(grid, poses[:n], -1)
             clear = int(np.argmin(touches))

@@ -39,7 +39,8 @@ def line(start, length):
 
 def test_inside_the_padding_the_robot_may_leave_but_not_get_closer():
     grid = wall_grid()
-    policy = FootprintPolicy(PROFILE, FootprintPolicyParams(padding_steps=4))
+    policy = FootprintPolicy(PROFILE, FootprintPolicyParams(padding_steps=4),
+                             touching_may_leave=True)
     # alongside the wall, the bare body 0.07 m clear of it: the 0.1 m padding touches
     start = (3.0, 5.0 - HALF_WIDTH - 0.07, 0.0)
     assert policy.hits(grid, np.array([start]))[0]
@@ -65,10 +66,12 @@ def test_inside_the_padding_the_robot_may_leave_but_not_get_closer():
 
 def test_a_robot_whose_bare_body_touches_may_only_get_clear():
     grid = wall_grid()
-    policy = FootprintPolicy(PROFILE)
+    policy = FootprintPolicy(PROFILE, touching_may_leave=True)  # the guard's
     # facing away from the wall (south), its rear 0.05 m into it
     touching = (3.0, 5.0 - HALF_WIDTH + 0.05, -math.pi / 2)
     assert policy.fitting_level(grid, touching) is None
+    # a path check leaves a touching robot where it is (for the guard and a replan)
+    assert FootprintPolicy(PROFILE).first_blocked_m(grid, line(touching, 2.0)) == 0.0
     assert math.isinf(policy.first_blocked_m(grid, line(touching, 2.0)))  # drives clear
     # along the wall in contact: the contact never ends, blocked where it is
     sliding = (3.0, 5.0 - HALF_WIDTH + 0.05, 0.0)
