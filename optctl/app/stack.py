@@ -206,6 +206,7 @@ def run_stack(config: Config, world, goals, start, options: StackOptions) -> dic
     progress = Progress(options.progress)
     wall0 = time.perf_counter()
     executor = stack.executor
+    interrupted = None
     try:
         if isinstance(executor, SimExecutor):
             chunk = 0.5
@@ -224,10 +225,24 @@ def run_stack(config: Config, world, goals, start, options: StackOptions) -> dic
                 if stack.monitor.finished(executor.now):
                     break
             sim_time = executor.now
+    except KeyboardInterrupt as interrupt:
+        sim_time, interrupted = executor.now, interrupt
     finally:
         progress.finish()
         stack.close()
-    return summarize(stack, config, sim_time, time.perf_counter() - wall0)
+    summary = summarize(stack, config, sim_time, time.perf_counter() - wall0)
+    if interrupted is not None:
+        summary.update(result="interrupted", reason=f"interrupted at t={sim_time:.1f} s")
+        raise RunInterrupted(summary) from interrupted
+    return summary
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM during a run, with the summary of what it did until then."""
+
+    def __init__(self, summary: dict):
+        super().__init__(summary["reason"])
+        self.summary = summary
 
 
 def summary_text(summary: dict) -> str:

@@ -121,9 +121,12 @@ def test_signal_closes_bag_cleanly(tmp_path, reference, signum):
     process = _start(bag)
     samples = _wait_for_data(process, bag)
     process.send_signal(signum)
-    _, stderr = process.communicate(timeout=60)
+    stdout, stderr = process.communicate(timeout=60)
     assert process.returncode == 130, stderr.decode()
     assert b"Traceback" not in stderr and b"interrupted" in stderr
+    # what the run did until then, as a finished run reports it
+    assert b"optctl run: interrupted at t=" in stdout and b"result                interrupted" \
+        in stdout
     got = _messages(_mcap(bag))  # the indexed reader: summary and footer were written
     read, declared = _rosbags_count(bag)
     assert read == declared == len(got) == bag_summary(bag)["messages"]

@@ -15,7 +15,7 @@ import threading
 from optctl.app.distributed import run_distributed
 from optctl.app.kernels import announce_compilation
 from optctl.app.registry import load_config
-from optctl.app.stack import StackOptions, run_stack, summary_text
+from optctl.app.stack import RunInterrupted, StackOptions, run_stack, summary_text
 from optctl.core.errors import UserError
 from optctl.core.messages import Goal
 from optctl.core.output import emit
@@ -46,7 +46,7 @@ exit status (the summary's "result" and "reason" say which):
   3    a goal not reached: unreachable (the planner found no way, or reported the goal
        off its map or blocked for planner.give_up_s) or timeout (--duration passed)
   4    the robot touched an obstacle (result: collision), whether or not it arrived
-  130  interrupted (Ctrl-C, SIGTERM)"""
+  130  interrupted (Ctrl-C, SIGTERM): the summary so far is printed all the same"""
 
 
 def add_arguments(parser) -> None:
@@ -158,6 +158,9 @@ def main(args) -> int:
     try:
         run = run_distributed if options.distributed else run_stack
         summary = run(config, world, goals, start, options)
+    except RunInterrupted as interrupted:  # say what the run did, then exit with 130
+        emit(interrupted.summary, args.json, text=summary_text(interrupted.summary))
+        raise
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
