@@ -74,17 +74,10 @@ class Motion:
     _knot_list: list = field(init=False, repr=False, compare=False)
     _speed_list: list = field(init=False, repr=False, compare=False)
     _cap_list: list = field(init=False, repr=False, compare=False)
-    _rest_speed: np.ndarray = field(init=False, repr=False, compare=False)
+    _rest_speed: np.ndarray | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
-        # the knot speeds of the same motion planned to rest at its end: the backward pass
-        # from rest is, to the bit, the minimum of this one and pure braking into the end
-        # (min commutes with the rounded squares, sums and square roots, all monotone)
-        length = np.diff(self.knots)
-        brake = [0.0] * len(self.knots)
-        for i in range(len(length) - 1, -1, -1):
-            brake[i] = math.sqrt(brake[i + 1] * brake[i + 1] + 2 * self.decel[i] * length[i])
-        object.__setattr__(self, "_rest_speed", np.minimum(self.knot_speed, np.array(brake)))
+        object.__setattr__(self, "_rest_speed", None)  # computed when first asked for
         # plain-float copies for the online profiler's scalar look-ups
         object.__setattr__(self, "_knot_list", self.knots.tolist())
         object.__setattr__(self, "_speed_list", self.knot_speed.tolist())
@@ -99,6 +92,20 @@ class Motion:
     def segment_count(self) -> int:
         return len(self.cap)
 
+    def _rest_knot_speed(self) -> np.ndarray:
+        """The knot speeds of the same motion planned to rest at its end: the backward pass
+        from rest is, to the bit, the minimum of this one and pure braking into the end
+        (min commutes with the rounded squares, sums and square roots, all monotone)."""
+        if self._rest_speed is None:
+            length = np.diff(self.knots)
+            brake = [0.0] * len(self.knots)
+            for i in range(len(length) - 1, -1, -1):
+                brake[i] = math.sqrt(brake[i + 1] * brake[i + 1]
+                                     + 2 * self.decel[i] * length[i])
+            object.__setattr__(self, "_rest_speed",
+                               np.minimum(self.knot_speed, np.array(brake)))
+        return self._rest_speed
+
     def speed_at(self, s, to_rest: bool = False) -> np.ndarray:
         """Profile speed at local positions ``s`` (vectorised, clamped to the motion).
 
@@ -109,7 +116,7 @@ class Motion:
         i = np.clip(np.searchsorted(self.knots, s, side="right") - 1, 0, self.segment_count - 1)
         x = s - self.knots[i]
         rest = self.knots[i + 1] - s
-        knot_speed = self._rest_speed if to_rest else self.knot_speed
+        knot_speed = self._rest_knot_speed() if to_rest else self.knot_speed
         v2 = np.minimum(self.cap[i] ** 2, np.minimum(
             knot_speed[i] ** 2 + 2 * self.accel[i] * x,
             knot_speed[i + 1] ** 2 + 2 * self.decel[i] * rest))
