@@ -68,13 +68,8 @@ def load_config(path=None) -> Config:
     return Config() if path is None else load_file(path, Config, base=Config())
 
 
-def footprint_policy(config: Config, guard: bool = False) -> FootprintPolicy:
-    """The configured footprint policy (one per node: it caches per map). The guard judges
-    a command's short rollout: inside its padding it keeps, along the whole rollout, as much
-    of it as fits where the robot is (``collision_guard.padding_steps`` levels)."""
-    if guard:
-        return FootprintPolicy.for_rollouts(config.robot, config.footprint,
-                                            config.collision_guard.padding_steps)
+def footprint_policy(config: Config) -> FootprintPolicy:
+    """The configured footprint policy for path checks (one per node: it caches per map)."""
     return FootprintPolicy(config.robot, config.footprint)
 
 
@@ -120,7 +115,9 @@ NODE_FACTORIES: dict[str, Callable[[Config, RunContext], Node]] = {
     "steering": lambda c, run: Steering(c.steering, c.robot, cmd_topic="cmd_vel/steering",
                                         simulated_time=run.simulated_time),
     "collision_guard": lambda c, run: CollisionGuard(c.collision_guard, c.robot,
-                                                     policy=footprint_policy(c, guard=True)),
+                                                     policy=FootprintPolicy.for_rollouts(
+                                                         c.robot, c.footprint,
+                                                         c.collision_guard.padding_steps)),
 }
 STACK_NODES = tuple(NODE_FACTORIES)
 

@@ -444,6 +444,20 @@ def _cap_without_lateral(seg: PathSegment, limits: Limits) -> float:
     return min(caps)
 
 
+def extrapolated_speed(speed: float, accel: float, t: np.ndarray, done: bool) -> np.ndarray:
+    """The speed at times ``t`` (from 0) held at acceleration ``accel``: never below zero,
+    once stopped it stays stopped, zero throughout when the path is done. What steering and
+    the speed profiler both assume of the next horizon before any cap."""
+    v = np.maximum(speed + accel * t, 0.0)
+    if accel < 0:
+        stop = np.flatnonzero(v == 0.0)
+        if stop.size:
+            v[stop[0]:] = 0.0
+    if done:
+        v[:] = 0.0
+    return v
+
+
 def braking_distance(speed: float, accel: float, decel: float, jerk: float) -> float:
     """Distance a jerk-limited stop needs from (speed, accel): an upper bound.
 

@@ -36,7 +36,13 @@ from dataclasses import dataclass
 import numpy as np
 import ruckig
 
-from optctl.control.speed_plan import Limits, Plan, braking_distance, plan
+from optctl.control.speed_plan import (
+    Limits,
+    Plan,
+    braking_distance,
+    extrapolated_speed,
+    plan,
+)
 from optctl.core.config import param
 from optctl.core.messages import (
     CrawlerState,
@@ -308,13 +314,7 @@ class SpeedProfiler(Node):
         if not (math.isfinite(speed) and math.isfinite(accel)):
             speed, accel = 0.0, 0.0
         t = self._preview_t
-        v = np.maximum(speed + accel * t, 0.0)
-        if accel < 0:  # once stopped, it stays stopped
-            stop = np.flatnonzero(v == 0.0)
-            if stop.size:
-                v[stop[0]:] = 0.0
-        if state.done:
-            v[:] = 0.0
+        v = extrapolated_speed(speed, accel, t, state.done)
         travelled = np.zeros(len(t))
         np.cumsum(0.5 * (v[1:] + v[:-1]) * self.preview_dt_s, out=travelled[1:])
         k, offset = plan.motion_of(state.seg_index)

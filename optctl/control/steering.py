@@ -31,6 +31,7 @@ from optctl.control.control_laws import (
     saturate,
 )
 from optctl.control.mpc import MpcController, MpcWeights
+from optctl.control.speed_plan import extrapolated_speed
 from optctl.core.config import param
 from optctl.core.messages import (
     CrawlerState,
@@ -111,13 +112,7 @@ class PathReference:
             t = self._times.get((horizon, dt_s))
             if t is None:
                 t = self._times[horizon, dt_s] = dt_s * np.arange(horizon)
-            v = np.maximum(speed + accel * t, 0.0)
-            if accel < 0:  # once stopped, it stays stopped
-                stop = np.flatnonzero(v == 0.0)
-                if stop.size:
-                    v[stop[0]:] = 0.0
-            if state.done:
-                v[:] = 0.0
+            v = extrapolated_speed(speed, accel, t, state.done)
         i = state.seg_index
         on_spin = bool(self.is_spin[i])
         travelled = np.zeros(horizon)
