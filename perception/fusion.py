@@ -1,5 +1,8 @@
 """Combining C-space maps: the maximum cost over every source, on the first grid's cells,
 with unknown handled by one parameter (the machinery behind :mod:`perception.cspace_input`).
+A source's ``UNSEEN`` (lethal, but not seen: maybe part of the obstacle) gives way to
+another source that has seen the cell free (0): it is then lethal like any cell near an
+obstacle.
 """
 
 from __future__ import annotations
@@ -11,6 +14,8 @@ import numpy as np
 from numba import njit
 
 from optctl.core.messages import CSpaceGrid
+
+LETHAL, UNSEEN = CSpaceGrid.LETHAL, CSpaceGrid.UNSEEN
 
 
 def fuse(grids: Iterable[CSpaceGrid | None], unknown_cost: int = -1) -> CSpaceGrid | None:
@@ -35,11 +40,15 @@ def _fuse_window(present: Sequence[CSpaceGrid], unknown_cost: int, r0: int, r1: 
     """The fused cells ``[r0:r1, c0:c1]`` of the first grid (int8: every value, -1..100,
     fits, so no widening is needed)."""
     base = present[0]
-    fused = _unknown_as(base.cells[r0:r1, c0:c1], unknown_cost)
+    cells = base.cells[r0:r1, c0:c1]
+    fused = _unknown_as(cells, unknown_cost)
+    seen = cells == 0  # known free, and no obstacle of that source near it
     for grid in present[1:]:
-        fused = np.maximum(fused, _unknown_as(_resample(grid, base, r0, r1, c0, c1),
-                                              unknown_cost))
-    return fused
+        cells = _resample(grid, base, r0, r1, c0, c1)
+        fused = np.maximum(fused, _unknown_as(cells, unknown_cost))
+        seen |= cells == 0
+    # a cell one source has seen free is no longer a guess of another's: lethal, as seen
+    return np.where((fused == UNSEEN) & seen, np.int8(LETHAL), fused)
 
 
 class MapFusion:

@@ -5,7 +5,8 @@ The cost of a cell depends only on its distance ``d`` to the nearest occupied ce
 out to ``inscribed + inflation`` so the planner keeps clearance (Nav2's inflation layer),
 0 beyond. Distances come from OpenCV's exact Euclidean distance transform
 (``DIST_MASK_PRECISE``, several times faster than ``scipy.ndimage.distance_transform_edt``
-on a 1000x1000 grid). A cell with no cost keeps its occupancy's "unknown" (-1) or 0.
+on a 1000x1000 grid). A cell with no cost keeps its occupancy's "unknown" (-1) or 0; a
+lethal cell the sensor does not know is ``UNSEEN`` (99): it may be part of the obstacle.
 
 ``IncrementalCSpace`` keeps the C-space of a :class:`~perception.grid.LogOddsGrid` and, from
 the grid's tile flags, recomputes only the cells within reach ``R`` (``reach_cells``) of the
@@ -28,9 +29,14 @@ import numpy as np
 from numba import njit
 from scipy import ndimage
 
+from optctl.core.messages import CSpaceGrid
 from perception.grid import TILE, TILE_SHIFT, LogOddsGrid
 from perception.raycast import OCCUPANCY_CHANGED
 
+LETHAL = CSpaceGrid.LETHAL
+UNSEEN = CSpaceGrid.UNSEEN
+#: the fall-off stays below the values that mean "within the inscribed radius"
+FALLOFF_MAX = UNSEEN - 1
 #: finest lookup resolution: distance quantised to 1/8 cell (coarser for very wide reach,
 #: so the index fits the 256-entry table of ``cv2.LUT``)
 LUT_PER_CELL = 8
@@ -46,8 +52,9 @@ class CostModel:
         self.reach_cells = int(math.ceil(self.reach_m / resolution_m)) + 1
         self.per_cell = max(1.0, min(LUT_PER_CELL, 254 // (self.reach_cells + 1)))
         d_m = np.arange(256) / self.per_cell * resolution_m
-        falloff = np.maximum(1.0, np.ceil(99.0 * np.exp(-scaling_per_m * (d_m - inscribed_m))))
-        lut = np.where(d_m <= inscribed_m, 100, np.where(d_m <= self.reach_m, falloff, 0))
+        falloff = np.clip(np.ceil(99.0 * np.exp(-scaling_per_m * (d_m - inscribed_m))),
+                          1.0, FALLOFF_MAX)
+        lut = np.where(d_m <= inscribed_m, LETHAL, np.where(d_m <= self.reach_m, falloff, 0))
         lut[-1] = 0  # saturated: beyond reach (or beyond the table when reach is huge)
         self.lut = lut.astype(np.uint8)
         # cost by squared distance in cells, for every distance the local kernel can find
@@ -74,9 +81,11 @@ class CostModel:
 
 
 def compose(costs: np.ndarray, known: np.ndarray) -> np.ndarray:
-    """int8 C-space: the cost where there is one, else 0 if known, -1 if unknown."""
+    """int8 C-space: the cost where there is one, else 0 if known, -1 if unknown; a lethal
+    cell the sensor does not know is ``UNSEEN``: it may be part of the obstacle."""
     out = costs.astype(np.int8)
     out[(costs == 0) & ~known] = -1
+    out[(costs == LETHAL) & ~known] = UNSEEN
     return out
 
 
@@ -239,9 +248,9 @@ def _recost_box(logodds, occupied_above, r0, r1, c0, c1, reach, cost_of_d2, cost
 
 @njit(cache=True)
 def compose_tiles(costs, logodds, tiles, shift, occupied_above, free_below, cells):
-    """Write the int8 C-space of the set ``tiles`` (the cost where there is one, else 0 if
-    the cell is known, -1 if not; the thresholds are float32, as numpy compares a float32
-    grid with a Python float); returns the mask of tiles where a cell changed."""
+    """Write the int8 C-space of the set ``tiles`` (as :func:`compose`; the thresholds are
+    float32, as numpy compares a float32 grid with a Python float); returns the mask of
+    tiles where a cell changed."""
     h, w = costs.shape
     size = 1 << shift
     changed = np.zeros(tiles.shape, dtype=np.bool_)
@@ -252,11 +261,14 @@ def compose_tiles(costs, logodds, tiles, shift, occupied_above, free_below, cell
             for row in range(tr * size, min(h, (tr + 1) * size)):
                 for col in range(tc * size, min(w, (tc + 1) * size)):
                     cost = costs[row, col]
-                    if cost != 0:
+                    lo = logodds[row, col]
+                    known = lo > occupied_above or lo < free_below
+                    if cost == LETHAL and not known:
+                        value = np.int8(UNSEEN)
+                    elif cost != 0 or known:
                         value = np.int8(cost)
                     else:
-                        lo = logodds[row, col]
-                        value = np.int8(0 if lo > occupied_above or lo < free_below else -1)
+                        value = np.int8(-1)
                     if cells[row, col] != value:
                         cells[row, col] = value
                         changed[tr, tc] = True

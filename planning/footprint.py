@@ -6,6 +6,10 @@ further from everything than it needs (a 0.6 m wide robot could not pass a 1.2 m
 The checker undoes the inflation instead: an obstacle cell is a lethal cell whose whole
 disk of radius r (less half a cell, for the maps' rounding) is lethal — the true occupancy
 to within a cell, with gaps too narrow for the robot's width left filled (conservative).
+A spin on the spot where a motion starts also takes a lethal cell no sensor has seen
+(``CSpaceGrid.UNSEEN``) as an obstacle: it sweeps the body's corners through the ring around
+it that no sensor looks at, and beside a wall face the corner no sensor looked at may be
+solid.
 The polygon's points are tested against those, evaluated lazily under the samples only, so
 a check costs in proportion to the path, not the map.
 
@@ -51,10 +55,13 @@ class FootprintPolicyParams:
     """How the C-space maps are read by every footprint check (config section
     ``footprint``); the padding itself is the robot's ``footprint_padding_m``."""
 
-    lethal_cost: int = param(100, lo=1, hi=100,
+    lethal_cost: int = param(99, lo=1, hi=100,
                              doc="C-space cost from which a cell is lethal: the robot's "
                                  "centre may not enter it, its body may not touch the "
-                                 "obstacles behind it")
+                                 "obstacles behind it (the mappers write 100 within the "
+                                 "inscribed radius of an obstacle, 99 where no sensor has "
+                                 "seen such a cell: a spin where the robot stands takes "
+                                 "that as an obstacle)")
     unknown_cost: int = param(0, lo=0, hi=100,
                               doc="what an unknown cell costs: 0 free, lethal_cost or more "
                                   "an obstacle, between a cost the planner avoids")
@@ -148,10 +155,11 @@ class FootprintPolicy:
         """uint8 mask of the cells the robot's centre may not enter; cached per map."""
         if self._grid is None or self._grid[0] is not grid:
             cells = grid.cells.astype(np.int16)
-            mask = cells >= self.lethal_cost
+            mask = (cells >= self.lethal_cost).view(np.uint8)
             if not self.unknown_is_free:
                 mask |= cells < 0
-            self._grid = (grid, np.ascontiguousarray(mask.view(np.uint8)),
+            mask[cells == CSpaceGrid.UNSEEN] = 2  # an obstacle to a spin (footprint_hits)
+            self._grid = (grid, np.ascontiguousarray(mask),
                           np.zeros(mask.shape, dtype=np.int8))
         return self._grid[1]
 
@@ -180,7 +188,8 @@ class FootprintPolicy:
 
     # -- checks ---------------------------------------------------------------------------
     def body_hits(self, grid: CSpaceGrid, poses: np.ndarray, level: int = 0,
-                  first_only: bool = False, forward: np.ndarray | None = None) -> np.ndarray:
+                  first_only: bool = False, forward: np.ndarray | None = None,
+                  from_robot: bool = False) -> np.ndarray:
         """Per pose (N, 3) of a continuous motion: does the footprint of ``level`` (0 the
         padded one, -1 the bare body) meet an obstacle? No escape rule.
 
@@ -188,7 +197,8 @@ class FootprintPolicy:
         obstacle can only enter a moving footprint through its edge), so consecutive poses
         must be close (half a cell); ``forward[i]`` True says pose i follows from pose i-1
         by driving straight ahead, which needs only the front edges. With ``first_only``
-        the scan stops at the first hit.
+        the scan stops at the first hit. ``from_robot``: the first pose is where the robot
+        stands, and a spin there does not sweep the body into cells no sensor has seen.
         """
         poses = np.ascontiguousarray(np.atleast_2d(poses), dtype=np.float64)
         if len(poses) == 0:
@@ -199,7 +209,7 @@ class FootprintPolicy:
         lethal = self.lethal(grid)  # one lethal mask and memo per map, whichever body
         return footprint_hits(lethal, self._grid[2], grid.origin_x, grid.origin_y,
                               grid.resolution_m, poses, forward, perimeter, front, polygon,
-                              disk, first_only)
+                              disk, first_only, from_robot)
 
     def fitting_level(self, grid: CSpaceGrid, pose) -> int | None:
         """The most padding of the ladder whose whole footprint fits at ``pose`` (0: the
@@ -227,7 +237,7 @@ class FootprintPolicy:
         poses = np.ascontiguousarray(np.atleast_2d(poses), dtype=np.float64)
         forward = (np.zeros(len(poses), dtype=bool) if forward is None
                    else np.ascontiguousarray(forward, bool))
-        out = self.body_hits(grid, poses, 0, first_only, forward)
+        out = self.body_hits(grid, poses, 0, first_only, forward, from_robot)
         if not (from_robot and len(out) and out[0] and len(self._bodies) > 1):
             return out
         travelled = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poses[:, :2],
@@ -236,11 +246,11 @@ class FootprintPolicy:
         level = self.fitting_level(grid, poses[0])
         out = np.zeros(len(poses), dtype=bool)
         if level is not None:
-            out[:n] = self.body_hits(grid, poses[:n], level, first_only, forward[:n])
+            out[:n] = self.body_hits(grid, poses[:n], level, first_only, forward[:n], True)
         elif not self.touching_may_leave:
             out[:n] = True  # the bare body touches: blocked where it is
         else:  # touching: out of contact within escape_m, then clear to its end
-            touches = self.body_hits(grid, poses[:n], -1)
+            touches = self.body_hits(grid, poses[:n], -1, from_robot=True)
             clear = int(np.argmin(touches))
             if touches[clear:].any() or self.body_hits(grid, poses[n - 1:n], -1)[0]:
                 out[:n] = True  # no way out: blocked where it is

@@ -649,9 +649,12 @@ def polyline_collisions(blocked: np.ndarray, points: np.ndarray, step: float = 4
 
 
 @nb.njit(cache=True)
-def _is_obstacle(lethal, memo, r, c, disk):
+def _is_obstacle(lethal, memo, r, c, disk, unseen_solid):
     """Is lethal cell (r, c) an obstacle behind the inflation, i.e. is every cell of the
-    disk around it lethal? (Off the grid counts as lethal, so border walls stay walls.)"""
+    disk around it lethal? (Off the grid counts as lethal, so border walls stay walls.)
+    With ``unseen_solid`` a lethal cell no sensor has seen (2 in ``lethal``) is one."""
+    if unseen_solid and lethal[r, c] == 2:
+        return True
     state = memo[r, c]
     if state != 0:
         return state == 1
@@ -669,15 +672,20 @@ def _is_obstacle(lethal, memo, r, c, disk):
 
 @nb.njit(cache=True)
 def footprint_hits(lethal, memo, origin_x, origin_y, resolution, poses, forward, perimeter,
-                   front, polygon, disk, first_only):
+                   front, polygon, disk, first_only, from_robot):
     """Per pose: does the footprint meet an obstacle behind a C-space map? With
     ``first_only`` the scan stops at the first pose that does.
 
-    ``lethal`` is the (rows, cols) uint8 mask of lethal C-space cells; ``memo`` an int8
-    array of its shape, zero at first, that keeps cells already classified (reuse it for
-    the same map); ``disk`` the cell offsets within the inflation radius, nearest first.
-    The obstacles are the lethal cells whose whole disk is lethal (the inflation undone),
-    evaluated only under the samples, so the cost follows the path, not the map size.
+    ``lethal`` is the (rows, cols) uint8 mask of lethal C-space cells (2 where no sensor
+    has seen the cell); ``memo`` an int8 array of its shape, zero at first, that keeps cells
+    already classified (reuse it for the same map); ``disk`` the cell offsets within the
+    inflation radius, nearest first. The obstacles are the lethal cells whose whole disk is
+    lethal (the inflation undone), evaluated only under the samples, so the cost follows the
+    path, not the map size. With ``from_robot`` (the first pose is where the robot stands)
+    a pose turned on that spot (less than a tenth of a cell from it) also takes the unseen
+    lethal cells as obstacles: such a spin sweeps the body's corners through the ring
+    around it that no sensor looks at, where only what a sensor has seen counts as free
+    (further along, the sensors will have looked by the time the robot is there).
 
     ``polygon`` (the whole footprint) is checked at the first pose, ``perimeter`` at the
     others: a footprint moving continuously can only meet an obstacle through its edge.
@@ -687,10 +695,13 @@ def footprint_hits(lethal, memo, origin_x, origin_y, resolution, poses, forward,
     """
     rows, cols = lethal.shape
     inv = 1.0 / resolution
+    still = (0.1 * resolution) ** 2
     out = np.zeros(len(poses), dtype=np.bool_)
     for i in range(len(poses)):
         x, y, psi = poses[i, 0], poses[i, 1], poses[i, 2]
         cs, sn = math.cos(psi), math.sin(psi)
+        spinning = from_robot and i > 0 and psi != poses[i - 1, 2] and (
+            (x - poses[0, 0]) ** 2 + (y - poses[0, 1]) ** 2 < still)
         if i == 0:
             pts = polygon
         elif forward[i]:
@@ -702,7 +713,8 @@ def footprint_hits(lethal, memo, origin_x, origin_y, resolution, poses, forward,
             py = y + sn * pts[j, 0] + cs * pts[j, 1]
             c = int(math.floor((px - origin_x) * inv))
             r = int(math.floor((py - origin_y) * inv))
-            if 0 <= r < rows and 0 <= c < cols and _is_obstacle(lethal, memo, r, c, disk):
+            if 0 <= r < rows and 0 <= c < cols and _is_obstacle(lethal, memo, r, c, disk,
+                                                                 spinning):
                 out[i] = True
                 break
         if first_only and out[i]:

@@ -287,8 +287,9 @@ class GridPlanner:
         segs = sg.concatenate(prefix, self._fit(grid, w, all_pts, start[2], None))
         blocked = self.first_blocked_m(grid, segs)
         if math.isfinite(blocked):  # tight spot: drive only as far as the footprint fits
-            segs = _prefix_by_distance(segs, max(blocked - res, 0.0)) or (
-                sg.spin(*start, 0.0, self.limits),)
+            segs = _prefix_by_distance(segs, max(blocked - res, 0.0))
+            if not segs or math.isfinite(self.first_blocked_m(grid, segs)):
+                segs = (sg.spin(*start, 0.0, self.limits),)  # not even the first turn: stay
         near = math.hypot(points[-1][0] - goal.x, points[-1][1] - goal.y)
         return PlanResult("partial", segs, f"{why}; partial path to {near:.2f} m from the "
                           f"goal then {len(walk) - 1} cells of boundary following", goal,
@@ -531,6 +532,11 @@ class PathPlanner(Node):
             self._status(now, "no_start", "no crawler state or pose estimate yet")
             return
         result = self.core.plan(grid, start, self.goal.alternatives, prefix)
+        if result.state == "start_blocked" and self._far_from_robot(start):
+            # the desired pose ahead of a robot left behind is now inside an obstacle: that
+            # start will not come free by waiting, the robot's own pose may do
+            start, prefix = (self.pose.x, self.pose.y, self.pose.psi), ()
+            result = self.core.plan(grid, start, self.goal.alternatives, prefix)
         self.last_result = result
         if reason == "map" and self.path and result.state == "partial":
             return  # still no way through: the boundary following goes on undisturbed
@@ -584,6 +590,11 @@ class PathPlanner(Node):
             return False
         self._behind_since = now  # and again after as long, if that did not help
         return True
+
+    def _far_from_robot(self, start) -> bool:
+        pose = self.pose
+        return pose is not None and pose.is_finite and math.hypot(
+            pose.x - start[0], pose.y - start[1]) > self.profile.max_following_error_m
 
     def _remaining_start(self):
         if not self._crawler_on_path():

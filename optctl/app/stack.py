@@ -130,6 +130,10 @@ def inject_faults(config: Config, stack: Stack, seed: int) -> FaultInjector | No
     return injector.attach(stack.executor, stack.nodes)
 
 
+#: the nodes whose missed deadlines a user must hear of: they drive the robot
+CONTROL_NODES = ("crawler", "speed_profiler", "steering", "collision_guard")
+
+
 class Progress:
     """A live line on a terminal; otherwise a line every ``every_s`` simulated seconds."""
 
@@ -140,7 +144,10 @@ class Progress:
         self._next = 0.0
         self._last_wall = 0.0
 
-    def update(self, now: float, wall: float, monitor: RunMonitor) -> None:
+    def update(self, now: float, wall: float, monitor: RunMonitor,
+               timing: dict | None = None) -> None:
+        """``timing`` (the real-time executor's): name the control nodes that have missed
+        deadlines, with how many."""
         if self.stream is None:
             return
         if self.tty and wall - self._last_wall < 0.1:
@@ -160,6 +167,10 @@ class Progress:
         line = (f"t={now:7.1f} s  goal {monitor.reached + (0 if monitor.done else 1)}/"
                 f"{monitor.goal_count}  to goal {distance:6.2f} m  speed {speed:5.2f} m/s  "
                 f"planner {monitor.planner_state:<8}  rtf {rtf:6.1f}x")
+        late = [f"{name} x{timing[name].overruns}" for name in CONTROL_NODES
+                if timing and name in timing and timing[name].overruns]
+        if late:
+            line += "  late: " + ", ".join(late)
         self.stream.write(("\r" + line) if self.tty else line + "\n")
         self.stream.flush()
 
@@ -196,7 +207,19 @@ def summarize(stack: Stack, config: Config, sim_time_s: float, wall_s: float) ->
         "reason": reason,
         "node_failures": dict(stack.executor.failures.counts),
         "outputs": list(stack.outputs),
+        **({"timing": {name: timing.figures() for name, timing in
+                       stack.executor.timing.items()}}
+           if isinstance(stack.executor, RealTimeExecutor) else {}),
     }
+
+
+def timing_text(timing: dict) -> str:
+    """The real-time executor's per-node figures as a table, one node a row."""
+    columns = ("nominal_ms", "period_p50_ms", "period_p99_ms", "overruns", "worst_late_ms")
+    lines = [f"{'node':<18}" + "".join(f"{c:>15}" for c in columns)]
+    for name, figures in timing.items():
+        lines.append(f"{name:<18}" + "".join(f"{figures[c]:>15}" for c in columns))
+    return "\n".join(lines)
 
 
 def run_stack(config: Config, world, goals, start, options: StackOptions) -> dict:
@@ -221,7 +244,8 @@ def run_stack(config: Config, world, goals, start, options: StackOptions) -> dic
             executor.start()
             while executor.now < options.duration_s:
                 executor.run_for(min(0.2, options.duration_s - executor.now))
-                progress.update(executor.now, time.perf_counter() - wall0, stack.monitor)
+                progress.update(executor.now, time.perf_counter() - wall0, stack.monitor,
+                                executor.timing)
                 if stack.monitor.finished(executor.now):
                     break
             sim_time = executor.now
@@ -250,8 +274,10 @@ def summary_text(summary: dict) -> str:
         "all goals reached" if summary["reached"] == summary["goals"]
         else "stopped before reaching every goal")
     rows = {k: v for k, v in summary.items() if k not in ("outputs", "node_failures",
-                                                           "reason")}
+                                                           "reason", "timing")}
     text = table(rows, title=f"optctl run: {verdict}")
+    if summary.get("timing"):
+        text += "\n" + timing_text(summary["timing"])
     if summary.get("node_failures"):
         text += "\nnode failures: " + ", ".join(f"{k} x{v}" for k, v in
                                                  summary["node_failures"].items())

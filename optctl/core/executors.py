@@ -15,9 +15,13 @@ from __future__ import annotations
 
 import heapq
 import logging
+import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable
+
+import numpy as np
 
 from optctl.core.bus import Bus
 from optctl.core.node import Node
@@ -169,8 +173,51 @@ class SimExecutor:
                 self.failures.record(node, error)
 
 
+class PeriodTiming:
+    """How well one periodic node keeps its rate on the wall clock: the period between the
+    starts of consecutive steps, the steps that ended after their next activation was due
+    (overruns: deadline misses, the step was slow or its thread was not scheduled), and the
+    worst lateness of a start against its activation. The percentiles are of the last
+    ``KEPT`` periods (a robot runs for hours)."""
+
+    KEPT = 100_000
+
+    def __init__(self, period_s: float):
+        self.period_s = period_s
+        self.periods_s: deque[float] = deque(maxlen=self.KEPT)
+        self.steps = 0
+        self.overruns = 0
+        self.worst_late_s = 0.0
+        self._last_start: float | None = None
+
+    def started(self, start_s: float, due_s: float) -> None:
+        self.steps += 1
+        if self._last_start is not None:
+            self.periods_s.append(start_s - self._last_start)
+        self._last_start = start_s
+        self.worst_late_s = max(self.worst_late_s, start_s - due_s)
+
+    def fell_behind(self, late_s: float) -> None:
+        """The next activation is ``late_s`` overdue and is skipped, with any after it."""
+        self.worst_late_s = max(self.worst_late_s, late_s)
+
+    def finished(self, end_s: float, due_s: float) -> None:
+        if end_s > due_s + self.period_s:
+            self.overruns += 1
+
+    def figures(self) -> dict:
+        """``period_ms`` p50/p99 against ``nominal_ms``, ``overruns``, ``worst_late_ms``."""
+        periods = np.asarray(self.periods_s) * 1e3
+        p50, p99 = (np.percentile(periods, (50, 99)) if len(periods) else (math.nan,) * 2)
+        return {"nominal_ms": round(self.period_s * 1e3, 2),
+                "period_p50_ms": round(float(p50), 2), "period_p99_ms": round(float(p99), 2),
+                "steps": self.steps,
+                "overruns": self.overruns, "worst_late_ms": round(self.worst_late_s * 1e3, 2)}
+
+
 class RealTimeExecutor:
-    """Thread-per-node executor on the wall clock."""
+    """Thread-per-node executor on the wall clock; ``timing`` holds each periodic node's
+    :class:`PeriodTiming`."""
 
     BACKOFF_START_S = 0.05
     BACKOFF_MAX_S = 2.0
@@ -190,6 +237,7 @@ class RealTimeExecutor:
         self.failures = NodeFailures()
         self.restarts: dict[str, int] = {}
         self.steps: dict[str, int] = {}
+        self.timing: dict[str, PeriodTiming] = {}
         for node in nodes:
             self.add(node)
 
@@ -202,6 +250,8 @@ class RealTimeExecutor:
         self.nodes.append(node)
         self.steps[node.name] = 0
         self.restarts[node.name] = 0
+        if node.rate_hz is not None and not node.blocking:
+            self.timing[node.name] = PeriodTiming(1.0 / node.rate_hz)
         if node.bus is None:
             node.bind(self.bus)
         event = threading.Event()
@@ -242,13 +292,18 @@ class RealTimeExecutor:
                     self._guarded_step(node, backoff)
         else:
             period = 1.0 / node.rate_hz
+            timing = self.timing[node.name]
             start = self.clock()
             k = 0
             while not stop.is_set():
+                due = start + k * period
+                timing.started(self.clock(), due)
                 self._guarded_step(node, backoff)
+                timing.finished(self.clock(), due)
                 k += 1
                 delay = start + k * period - self.clock()
                 if delay < -period:  # fell behind: skip missed activations, do not burst
+                    timing.fell_behind(-delay)
                     k = int((self.clock() - start) / period) + 1
                     delay = start + k * period - self.clock()
                 if delay > 0:

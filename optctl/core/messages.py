@@ -219,8 +219,10 @@ class CSpaceGrid:
     """``cspace/*``: a C-space cost grid in the ``map`` frame (nav_msgs/OccupancyGrid layout).
 
     ``cells[row, col]`` is row-major from the origin cell (row = +y, col = +x); values are
-    0..100 (100 lethal) or -1 unknown; ``origin_x``/``origin_y`` is the world position of the
-    corner of cell (0, 0).
+    0..100 or -1 unknown: 100 (``LETHAL``) within the robot's inscribed radius of an
+    obstacle, 99 (``UNSEEN``) the same for a cell no sensor has seen, which may itself be
+    part of the obstacle, below that the cost fall-off; ``origin_x``/``origin_y`` is the
+    world position of the corner of cell (0, 0).
     """
 
     stamp: float
@@ -231,6 +233,7 @@ class CSpaceGrid:
     source: str = ""
 
     LETHAL = 100
+    UNSEEN = 99
     UNKNOWN = -1
 
     def __post_init__(self):

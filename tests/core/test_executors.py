@@ -3,17 +3,28 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 import pytest
 
 from optctl.app.registry import Config
 from optctl.core.bus import Bus
-from optctl.core.executors import RealTimeExecutor, SimExecutor
+from optctl.core.executors import PeriodTiming, RealTimeExecutor, SimExecutor
 from optctl.core.messages import VelocityCommand
 from optctl.core.node import Node
 from robot_io.sim.simulation import build_simulation
 from robot_io.sim.world import load_world
+
+
+def run_real_time(nodes, seconds: float) -> RealTimeExecutor:
+    """The nodes on a real-time executor for ``seconds``, then closed."""
+    executor = RealTimeExecutor(nodes)
+    try:
+        executor.run_for(seconds)
+    finally:
+        executor.close()
+    return executor
 
 
 class Ticker(Node):
@@ -128,11 +139,7 @@ def test_real_time_executor_restarts_a_raising_node_and_runs_on():
             self.restarted += 1
 
     flaky, steady = Flaky(), Ticker("steady", rate_hz=100.0)
-    executor = RealTimeExecutor([flaky, steady])
-    try:
-        executor.run_for(0.4)
-    finally:
-        executor.close()
+    executor = run_real_time([flaky, steady], 0.4)
     assert executor.failures.counts == {"flaky": 1}
     assert "device glitch" in executor.failures.last_error["flaky"]
     assert executor.restarts["flaky"] == 1 and flaky.restarted == 1
@@ -156,3 +163,36 @@ def test_an_interrupt_wrapped_by_a_library_stops_the_run_not_the_node():
     with pytest.raises(KeyboardInterrupt):
         executor.run_until(1.0)
     assert executor.failures.total == 0
+
+
+def test_period_timing_counts_deadline_misses_and_lateness():
+    timing = PeriodTiming(0.02)  # 50 Hz
+    for k in range(100):  # on time, each step 5 ms, but step 50 takes 45 ms
+        due = 0.02 * k
+        start = due + (0.025 if k == 51 else 0.0)  # the step after it starts 25 ms late
+        timing.started(start, due)
+        timing.finished(start + (0.045 if k == 50 else 0.005), due)
+    figures = timing.figures()
+    assert figures["overruns"] == 2  # 50 ends 25 ms after 51 was due; 51 ends past 52
+    assert figures["worst_late_ms"] == pytest.approx(25.0)
+    assert figures["period_p50_ms"] == pytest.approx(20.0)
+    assert figures["nominal_ms"] == 20.0 and figures["steps"] == 100
+
+
+def test_real_time_executor_reports_each_periodic_node_s_timing():
+    class Slow(Node):
+        def __init__(self):
+            super().__init__("slow", 50.0)
+            self.calls = 0
+
+        def step(self, now):
+            self.calls += 1
+            if self.calls % 10 == 0:
+                time.sleep(0.05)  # 2.5 periods: a missed deadline
+
+    slow, steady = Slow(), Ticker("steady", rate_hz=20.0)
+    executor = run_real_time([slow, steady], 1.0)
+    assert set(executor.timing) == {"slow", "steady"}
+    slow_figures = executor.timing["slow"].figures()
+    assert slow_figures["overruns"] >= 2 and slow_figures["worst_late_ms"] > 20.0
+    assert executor.timing["steady"].figures()["period_p50_ms"] == pytest.approx(50.0, abs=5.0)

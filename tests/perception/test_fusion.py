@@ -56,7 +56,11 @@ def test_whole_cell_offsets_match_a_lookup_per_cell():
                      oy=-3.2 + 0.05 * dr)
         fused = fuse([base, other])
         xs, ys = base.cell_center(*np.meshgrid(np.arange(50), np.arange(40)))
-        expected = np.maximum(base.cells, other.cost_at(xs, ys, outside=-1))
+        theirs = other.cost_at(xs, ys, outside=-1)
+        expected = np.maximum(base.cells, theirs)
+        # a guess (99: lethal, never seen) gives way where the other map has seen it free
+        seen = (base.cells == 0) | (theirs == 0)
+        expected[(expected == CSpaceGrid.UNSEEN) & seen] = CSpaceGrid.LETHAL
         np.testing.assert_array_equal(fused.cells, expected)
 
 

@@ -169,7 +169,7 @@ def test_local_recost_matches_opencv_and_reports_exactly_the_changed_tiles():
                                                         grid.known()))
         differs = (before != cs.cells).reshape(h // TILE, TILE, w // TILE, TILE).any(axis=(1, 3))
         np.testing.assert_array_equal(changed, differs)
-    assert not whole and (cs.cells == 100).sum() > 3000
+    assert not whole and (cs.cells >= CSpaceGrid.UNSEEN).sum() > 3000
 
 
 def test_bad_input_is_counted_and_never_reaches_the_map():

@@ -12,6 +12,7 @@ from optctl.app.registry import Config
 from optctl.core.config import ConfigError, load_text
 from optctl.core.messages import CSpaceGrid
 from optctl.core.robot import RobotProfile
+from perception.inflation import CostModel, inflate
 from planning import segments as sg
 from planning.footprint import FootprintPolicy, FootprintPolicyParams, footprint_samples
 
@@ -184,3 +185,33 @@ def test_footprint_checker_passes_a_door_the_inflated_map_would_close():
     naive = sweep_check.footprint_cost(grid, through,
                                        footprint_samples(profile.footprint, res / 2))
     assert (naive >= 100).any()
+
+
+def test_a_spin_does_not_sweep_the_body_into_cells_no_sensor_has_seen():
+    # the sensed end of a wall face along y = 3.0 m, x = 2.0 .. 2.2 m, seen from the south;
+    # north of it nothing is seen: the wall may well go on round the corner
+    occupied = np.zeros((120, 120), dtype=bool)
+    occupied[60, 40:45] = True
+    seen = np.zeros_like(occupied)
+    seen[20:59, 20:100] = True  # the free side, south of the face
+    seen |= occupied
+    model = CostModel(RES, PROFILE.inscribed_radius_m, 0.3, 10.0)
+    grid = CSpaceGrid(0.0, RES, 0.0, 0.0, inflate(occupied, seen, model))
+    assert grid.cells[61, 46] == CSpaceGrid.UNSEEN and grid.cells[58, 46] == CSpaceGrid.LETHAL
+    # the bare body just east of the wall's end, its rear corner 0.1 m from it: turning on
+    # the spot where it stands sweeps that corner through unseen cells next to the wall,
+    # and is refused; driving straight on is not (the inflation is undone as for any
+    # lethal cell), nor is the same spin further along a path (seen by then)
+    x, y = 2.3 + 0.3 + 0.02, 3.05 + HALF_WIDTH
+    policy = FootprintPolicy(PROFILE)
+    spin = np.array([(x, y, 0.0), (x, y, 0.05), (x, y, 0.1)])
+    drive = np.array([(x, y, 0.0), (x + 0.025, y, 0.0), (x + 0.05, y, 0.0)])
+    assert policy.body_hits(grid, spin, level=-1, from_robot=True)[1:].all()
+    assert policy.hits(grid, spin, from_robot=True)[1:].all()
+    assert not policy.body_hits(grid, drive, level=-1, from_robot=True).any()
+    assert not policy.body_hits(grid, spin, level=-1).any()
+    # the same cells seen free: the spin is allowed
+    seen[59:, :] = True
+    grid_seen = CSpaceGrid(0.0, RES, 0.0, 0.0, inflate(occupied, seen, model))
+    assert not (grid_seen.cells == CSpaceGrid.UNSEEN).any()
+    assert not policy.body_hits(grid_seen, spin, level=-1, from_robot=True).any()

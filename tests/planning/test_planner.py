@@ -445,3 +445,25 @@ def test_a_robot_left_behind_gets_a_path_from_where_it_is():
     first = sg.from_path_list(paths[-1])[0]
     assert (first.ref_x, first.ref_y) == pytest.approx((1.5, 4.8))
     assert sg.start_pose(first)[2] == pytest.approx(0.3)
+
+
+def test_a_robot_behind_a_desired_pose_gone_into_an_obstacle_plans_from_where_it_is():
+    """The robot was held 2 m behind its desired pose, then a map update put that desired
+    pose inside an obstacle: the plan from it fails (``start_blocked``), and would for good.
+    The planner plans from the robot's own pose instead, at once."""
+    bus, node, paths, statuses = _node()
+    occ = room()
+    bus.publish("cspace/lidar", cspace(occ))
+    bus.publish("pose_actual", PoseEstimate(0.0, 1.5, 5.0, 0.0))
+    bus.publish("pose_goal", PoseGoal(0.0, 1, (Goal(8.5, 5.0),)))
+    node.step(0.0)
+    assert len(paths) == 1
+    bus.publish("crawler_des_state", CrawlerState(0.1, paths[-1].path_id, 0, 2.0, 3.5, 5.0,
+                                                  0.0, 0.0, SegType.LINE, 0.0))
+    bus.publish("pose_actual", PoseEstimate(0.1, 1.5, 4.8, 0.0))
+    occ[96:104, 66:74] = True  # a box at (3.3 .. 3.7, 4.8 .. 5.2) m, around the desired pose
+    bus.publish("cspace/lidar", cspace(occ, stamp=0.1))
+    node.step(0.1)
+    assert len(paths) == 2 and statuses[-1].state == "ok"
+    first = sg.from_path_list(paths[-1])[0]
+    assert (first.ref_x, first.ref_y) == pytest.approx((1.5, 4.8))
