@@ -579,9 +579,8 @@ class PathPlanner(Node):
         """Has the robot been further than ``robot.max_following_error_m`` from the desired
         pose for ``behind_replan_s``? (Held by the collision guard where the path's turn does not
         fit the robot's actual pose: a new path from where it is gets it going.)"""
-        c, pose = self.crawler, self.pose
-        if c is None or pose is None or not self.path or c.done or math.hypot(
-                pose.x - c.x_des, pose.y - c.y_des) <= self.profile.max_following_error_m:
+        c = self.crawler
+        if c is None or not self.path or c.done or not self._far_from_robot((c.x_des, c.y_des)):
             self._behind_since = None
             return False
         if self._behind_since is None:
@@ -591,10 +590,12 @@ class PathPlanner(Node):
         self._behind_since = now  # and again after as long, if that did not help
         return True
 
-    def _far_from_robot(self, start) -> bool:
+    def _far_from_robot(self, point) -> bool:
+        """Is ``point`` (x, y) further than ``robot.max_following_error_m`` from the pose
+        estimate (held only when finite)? False with no estimate yet."""
         pose = self.pose
-        return pose is not None and pose.is_finite and math.hypot(
-            pose.x - start[0], pose.y - start[1]) > self.profile.max_following_error_m
+        return pose is not None and math.hypot(
+            pose.x - point[0], pose.y - point[1]) > self.profile.max_following_error_m
 
     def _remaining_start(self):
         if not self._crawler_on_path():
