@@ -12,7 +12,14 @@ run and no fault here concerns it) from a world's start to its first goal, cappe
 - ``goals_reached_after_recovery``: runs whose fault was injected and whose goal was
   reached afterwards;
 - ``unhandled_exceptions``: node failures the executor caught that were not injected on
-  purpose, plus any exception escaping a run.
+  purpose, plus any exception escaping a run;
+- ``guard_reaction_ms`` (the worst; ``guard_reaction_median_ms``): for each pop-up that the
+  collision guard had to brake for, the simulated time from the first scan after which
+  the command steering asks for, rolled out from the true state by the guard's base
+  model, meets the true barrel, to the guard's first cut of that speed (``guard_brakings``
+  counts them; a pop-up the profiler brakes for early enough, from the map, never needs
+  the guard). Simulated time counts the scheduling (a scan is judged when it arrives), not
+  the computing.
 
 A pop-up barrel appears on the path while the robot cruises, ahead of the footprint by
 ``gap = v * 0.5 s + 1.2 * v^2 / (2 * max_decel)`` at speed ``v``: closer than the
@@ -59,6 +66,11 @@ FAULTS: dict[str, dict] = {
     "node_raise": {"raise_s": 2.0},
     "popup": {"popup_speed_mps": 0.8},
     "crossing": {"crossing_speed_mps": 1.0},
+    # the reaction test: a barrel 1.2 m ahead of the footprint at full speed
+    "popup_close": {"popup_speed_mps": 0.95, "popup_gap_m": 1.2},
+    # a pop-up while the mappers are dead or stuck: only the guard's raw points show it
+    "mapper_killed": {"mapper_killed_s": 8.0, "popup_speed_mps": 0.8},
+    "map_frozen": {"map_frozen_s": 8.0, "popup_speed_mps": 0.8},
 }
 NODES_TO_RAISE = ("pose_estimator", "lidar_mapper", "planner", "crawler", "speed_profiler",
                   "steering")
@@ -158,7 +170,8 @@ def popup_rows(results: list[dict], config) -> list[dict]:
             look = (braking_distance(e["speed_mps"], 0.0, limits.max_decel_mps2,
                                      limits.max_jerk_mps3)
                     + sp.obstacle_margin_m + sp.lookahead_extra_m)
-            rows.append(dict(e, seed=r["seed"], world=r["world"], lookahead_m=round(look, 3)))
+            rows.append(dict(e, seed=r["seed"], world=r["world"], fault=r["fault"],
+                             lookahead_m=round(look, 3)))
     return rows
 
 
@@ -246,6 +259,7 @@ def main(argv=None) -> dict:
     by_type = summarize(results)
     faulted = [r for r in results if r["fault"] != "none"]
     popups = popup_rows(results, Config())
+    reactions = [p["reaction_ms"] for p in popups if p["reaction_ms"] is not None]
     figures = {
         "runs": len(results),
         "collisions": sum(r["collisions"] for r in results),
@@ -257,6 +271,11 @@ def main(argv=None) -> dict:
         "popups": len(popups),
         "popup_contacts": sum(1 for p in popups if p["contact"]),
         "popup_min_clearance_m": min((p["min_clearance_m"] for p in popups), default=None),
+        # pop-ups the guard had to brake for (its rollout of the command in force met them)
+        "guard_brakings": len(reactions),
+        "guard_reaction_ms": max(reactions, default=None),
+        "guard_reaction_median_ms": (round(statistics.median(reactions), 1) if reactions
+                                     else None),
         "wall_time_s": round(wall, 1),
         "by_fault": by_type,
         "popup_stops": popups,
@@ -272,7 +291,9 @@ def main(argv=None) -> dict:
     pop = [f"pop-up seed {p['seed']:>3} {p['world']:<8} v {p['speed_mps']:.2f} m/s  gap "
            f"{p['gap_m']:.2f} m  braking {p['braking_m']:.2f} m  look-ahead "
            f"{p['lookahead_m']:.2f} m  stop {_m(p['stop_m'])}  "
-           f"clearance {p['min_clearance_m']:.2f} m" for p in popups]
+           f"clearance {p['min_clearance_m']:.2f} m  guard reaction "
+           f"{'-' if p['reaction_ms'] is None else format(p['reaction_ms'], '.1f') + ' ms'}"
+           f"  ({p['fault']})" for p in popups]
     head = {k: v for k, v in figures.items() if not isinstance(v, dict | list)}
     text = "\n".join([table(head, title="bench_faults: seeded runs with injected faults "
                                         "(peer: fault 'none')"), "", *lines, "", *pop])

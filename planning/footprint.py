@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import cv2
+import numba as nb
 import numpy as np
 
 from optctl.core.config import param
@@ -74,6 +75,13 @@ class FootprintPolicyParams:
                                doc="padding levels of the escape rule in path checks, from "
                                    "robot.footprint_padding_m down to the bare body (1: "
                                    "the padded body, else the bare one)")
+    point_margin_m: float = param(0.05, lo=0.0, hi=1.0,
+                                  doc="clearance the bare body keeps from raw sensor points "
+                                      "(the collision guard's scan and sonar returns): the "
+                                      "motion between a reading and the command it judges, "
+                                      "and range noise; the padding does not apply, the "
+                                      "points are measured from the robot, not placed on a "
+                                      "map by the estimate")
 
 
 class _Body:
@@ -146,6 +154,8 @@ class FootprintPolicy:
         self._bodies = [_Body(p, self.inscribed_radius_m) for p in self.ladder]
         self.footprint = self.ladder[0]  # as checked
         self.bare = self.ladder[-1]
+        #: the body raw sensor points may not enter (:meth:`point_hits`)
+        self.point_body = padded(self.bare, params.point_margin_m)
         self.circumscribed_radius_m = float(np.max(np.hypot(*self.footprint.T)))
         self._grid: tuple[CSpaceGrid, np.ndarray, np.ndarray] | None = None
         self._obstacles: tuple[CSpaceGrid, np.ndarray] | None = None
@@ -264,6 +274,29 @@ class FootprintPolicy:
             out[n:] = self.body_hits(grid, poses[n:], 0, first_only, rest)
         return out
 
+    def point_hits(self, points: np.ndarray, poses: np.ndarray, first_only: bool = False,
+                   from_robot: bool = False) -> np.ndarray:
+        """Per pose (N, 3): is a raw sensor point (M, 2, map frame) inside the bare body
+        grown by ``point_margin_m`` (:attr:`point_body`)? Consecutive poses within a few
+        centimetres, as for :meth:`body_hits`.
+
+        ``from_robot``: a robot that close to a point already (pushed, or the point came
+        to it) is blocked where it is, unless the policy lets a touching robot leave: then
+        it may go if it gets clear and keeps clear."""
+        poses = np.ascontiguousarray(np.atleast_2d(poses), dtype=np.float64)
+        out = np.zeros(len(poses), dtype=bool)
+        if len(points) and len(poses):
+            reach = float(np.max(np.hypot(*self.point_body.T)))
+            _point_hits(poses, np.ascontiguousarray(points, dtype=np.float64),
+                        self.point_body, reach, first_only and not from_robot, out)
+        if not (from_robot and len(out) and out[0]):
+            return out
+        clear = int(np.argmin(out))
+        if self.touching_may_leave and not out[clear:].any():
+            return np.zeros(len(poses), dtype=bool)
+        out[:] = True  # no way out: blocked where it is
+        return out
+
     def blocked_at(self, grid: CSpaceGrid, segments: Sequence[PathSegment],
                    first_only: bool = False, from_robot: bool = False
                    ) -> tuple[np.ndarray, np.ndarray]:
@@ -304,6 +337,32 @@ def footprint_samples(footprint: Sequence[tuple[float, float]], spacing_m: float
     grid = np.stack(np.meshgrid(gx, gy), axis=-1).reshape(-1, 2)
     points.append(grid[_inside(polygon, grid)])
     return np.concatenate(points)
+
+
+@nb.njit(cache=True)
+def _point_hits(poses, points, polygon, reach, first_only, out):
+    """``out[i]``: a point inside ``polygon`` (body frame, even-odd rule) placed at pose i;
+    points further than ``reach`` from the pose are skipped."""
+    corners = polygon.shape[0]
+    for i in range(poses.shape[0]):
+        x, y, psi = poses[i, 0], poses[i, 1], poses[i, 2]
+        c, s = math.cos(psi), math.sin(psi)
+        for j in range(points.shape[0]):
+            dx, dy = points[j, 0] - x, points[j, 1] - y
+            if dx * dx + dy * dy > reach * reach:
+                continue
+            bx, by = c * dx + s * dy, -s * dx + c * dy
+            inside = False
+            for k in range(corners):
+                ax, ay = polygon[k, 0], polygon[k, 1]
+                qx, qy = polygon[(k + 1) % corners, 0], polygon[(k + 1) % corners, 1]
+                if (ay > by) != (qy > by) and bx < ax + (by - ay) * (qx - ax) / (qy - ay):
+                    inside = not inside
+            if inside:
+                out[i] = True
+                break
+        if out[i] and first_only:
+            return
 
 
 def _inside(polygon: np.ndarray, points: np.ndarray) -> np.ndarray:

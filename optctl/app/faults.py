@@ -11,9 +11,16 @@ Faults sit around the simulated devices and the topics, never inside the stack's
   controller's solve hook (:meth:`optctl.control.mpc.MpcController.set_solve_hook`: the
   solve reports a failure, so steering must fall back to Newman's law and count it);
 - ``raise_node`` makes a node's ``step`` raise :class:`InjectedFault` for ``raise_s``;
+- map faults tap every mapper's outputs: ``mapper_killed`` drops them all (a crashed
+  process), ``map_frozen`` sends each mapper's map of the onset again, freshly stamped, and
+  no tiles (a stalled one: the watchdogs see fresh maps); a pop-up of the same run waits for
+  the map fault, so only the raw sensors can show it;
 - world faults add obstacles to the run's world: a barrel that pops up on the path closer
   than the profiler's look-ahead, at cruise (``popup_*``) and one that crosses the path ahead
-  (``crossing_*``); :class:`FaultInjector` reports each with the stop it got.
+  (``crossing_*``); :class:`FaultInjector` reports each with the stop it got and the
+  guard's reaction: from the first scan after which the command steering asks for, rolled
+  out from the true state by the guard's base model against the true obstacle, would meet
+  it, to the guard's first cut of the speed (``reaction_ms``).
 
 Every fault acts in one window whose start is drawn in [onset_min_s, onset_max_s]; world
 faults start at the first moment after that when the robot is on a straight stretch with
@@ -31,7 +38,16 @@ from optctl.control.mpc import MpcController, SolveStatus
 from optctl.core.config import param
 from optctl.core.errors import UserError
 from optctl.core.geodesy import enu_to_geodetic, geodetic_to_enu
-from optctl.core.messages import CrawlerState, GpsFix, LaserScan, PathList, PoseEstimate, SegType
+from optctl.core.messages import (
+    CrawlerState,
+    CSpaceGrid,
+    GpsFix,
+    LaserScan,
+    PathList,
+    PoseEstimate,
+    SegType,
+    VelocityCommand,
+)
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
 from planning import segments as geometry
@@ -74,6 +90,8 @@ class FaultParams:
                                         "speed^2 / (2 max_decel) ...")
     popup_braking_factor: float = param(1.2, lo=0.0, hi=100.0,
                                         doc="... (below 1 a contact is unavoidable)")
+    popup_gap_m: float = param(0.0, lo=0.0, hi=100.0,
+                               doc="a fixed gap instead (0: the formula above)")
     popup_hold_s: float = param(4.0, lo=0.0, hi=1e4, open_lo=True,
                                 doc="the pop-up vanishes after this long")
     popup_radius_m: float = param(0.3, lo=0.01, hi=10.0)
@@ -84,6 +102,11 @@ class FaultParams:
                                         "the path")
     crossing_offset_m: float = param(2.0, lo=0.0, hi=1000.0,
                                      doc="it starts this far to the side")
+    mapper_killed_s: float = param(0.0, lo=0.0, hi=1e4,
+                                   doc="every mapper publishes nothing for this long")
+    map_frozen_s: float = param(0.0, lo=0.0, hi=1e4,
+                                doc="every mapper sends the map it had at the onset again, "
+                                    "freshly stamped, and no tiles, for this long")
 
     def __post_init__(self):
         if self.onset_max_s < self.onset_min_s:
@@ -93,6 +116,11 @@ class FaultParams:
 #: fault kinds, in the order their onsets are drawn (never reorder: it changes every run)
 KINDS = ("lidar_dropout", "lidar_delay", "scan_nan", "pose_nan", "odom_dropout", "gps_jump",
          "gps_outage", "wheel_slip", "mpc_failure", "node_raise", "popup", "crossing")
+#: kinds added later, drawn after the rest, so the runs of the others stay as they were
+LATER_KINDS = ("mapper_killed", "map_frozen")
+MAP_FAULTS = LATER_KINDS
+#: the nodes whose outputs the map faults tap
+MAPPERS = ("lidar_mapper", "sonar_mapper", "vision_mapper")
 #: the stream of the run's SeedSequence that faults draw from (the simulator's are 0..4)
 SEED_KEY = 0xFA17
 
@@ -126,6 +154,15 @@ def clearance_m(footprint, pose: tuple[float, float, float], cx: float, cy: floa
         if (y0 > cy) != (y1 > cy) and cx < x0 + (cy - y0) * (x1 - x0) / (y1 - y0):
             inside = not inside
     return -edge - radius if inside else edge - radius
+
+
+def outline(obstacle: MovingObstacle, now: float, spacing_m: float = 0.01) -> np.ndarray:
+    """A circular obstacle's outline at ``now`` as points ``spacing_m`` apart."""
+    cx, cy = obstacle.position(now)
+    count = max(8, math.ceil(2 * math.pi * obstacle.radius_m / spacing_m))
+    angles = np.linspace(0.0, 2 * math.pi, count, endpoint=False)
+    return np.column_stack((cx + obstacle.radius_m * np.cos(angles),
+                            cy + obstacle.radius_m * np.sin(angles)))
 
 
 def point_ahead(segments, index: int, s: float, distance: float):
@@ -169,10 +206,13 @@ class FaultInjector(Node):
                    "mpc_failure": p.mpc_failure_s,
                    "node_raise": p.raise_s if p.raise_node else 0.0,
                    "popup": math.inf if p.popup_speed_mps > 0 else 0.0,
-                   "crossing": math.inf if p.crossing_speed_mps > 0 else 0.0}
-        self.windows = {k: Window(onsets[k], onsets[k] + lengths[k])
-                        for k in KINDS if lengths[k] > 0}
+                   "crossing": math.inf if p.crossing_speed_mps > 0 else 0.0,
+                   "mapper_killed": p.mapper_killed_s, "map_frozen": p.map_frozen_s}
         angle = float(self.rng.uniform(-math.pi, math.pi))
+        onsets.update({k: float(self.rng.uniform(p.onset_min_s, p.onset_max_s))
+                       for k in LATER_KINDS})
+        self.windows = {k: Window(onsets[k], onsets[k] + lengths[k])
+                        for k in KINDS + LATER_KINDS if lengths[k] > 0}
         self.gps_offset = (p.gps_jump_m * math.cos(angle), p.gps_jump_m * math.sin(angle))
         self.injected = {k: 0 for k in self.windows}
         self.events: list[dict] = []
@@ -180,6 +220,10 @@ class FaultInjector(Node):
         self.path_in = self.subscribe(path_topic, PathList, depth=8)
         self.paths: dict[int, tuple] = {}
         self.delayed: list[tuple[float, str, object]] = []
+        self._map_topics: set[str] = set()
+        self._frozen: dict[str, CSpaceGrid] = {}  # topic -> the map of the onset
+        self.guard = None  # the collision guard, whose base model judges the reaction
+        self._asked: VelocityCommand | None = None  # the last command steering asked for
         self._world_dynamic = simulation.world.dynamic
         self._followed: list[dict] = []
         self._speed: tuple[float, float] | None = None  # (time, true speed) last step
@@ -208,9 +252,19 @@ class FaultInjector(Node):
             taps.append((sim.odometry, "odom_raw"))
         if {"gps_jump", "gps_outage"} & set(self.windows) and sim.gps:
             taps.append((sim.gps, "gps/fix"))
+        if set(MAP_FAULTS) & set(self.windows):
+            taps += [(nodes[name], output) for name in MAPPERS if name in nodes
+                     for output in nodes[name].outputs]
         for node, topic in taps:
             topic = node.outputs[topic].topic
+            if node.name in MAPPERS:
+                self._map_topics.add(topic)
             bus.add_tap(topic, lambda message, topic=topic: self.tamper(topic, message))
+        if {"popup", "crossing"} & set(self.windows):
+            self.guard = nodes.get("collision_guard")
+            bus.on(sim.lidar.outputs["scan"].topic if sim.lidar else "scan", self._saw)
+            bus.on("cmd_vel/steering", self._asking)
+            bus.on("cmd_vel", self._commanded)
         if "wheel_slip" in self.windows:
             self._wrap_slip(sim.robot)
         if "mpc_failure" in self.windows:
@@ -269,6 +323,8 @@ class FaultInjector(Node):
     def tamper(self, topic: str, message):
         """The message as the fault lets it through (None: dropped or held back)."""
         now = self.clock()
+        if topic in self._map_topics:
+            return self._map(topic, message, now)
         if topic == "scan":
             return self._scan(message, now)
         if topic == "pose_actual" and self.active("pose_nan", now):
@@ -296,6 +352,20 @@ class FaultInjector(Node):
             self.delayed.append((now + self.params.lidar_delay_s, "scan", scan))
             return None
         return scan
+
+    def _map(self, topic: str, message, now: float):
+        if self.active("mapper_killed", now):
+            self.count("mapper_killed")
+            return None
+        if not self.active("map_frozen", now):
+            if isinstance(message, CSpaceGrid):
+                self._frozen[topic] = message
+            return message
+        self.count("map_frozen")
+        frozen = self._frozen.get(topic)
+        if not isinstance(message, CSpaceGrid) or frozen is None:
+            return None  # no tiles, no status: the mapper is stuck
+        return replace(frozen, stamp=message.stamp)
 
     def _fix(self, fix: GpsFix, now: float):
         if self.active("gps_outage", now):
@@ -355,12 +425,15 @@ class FaultInjector(Node):
         p = self.params
         truth = self.simulation.robot.state
         speed = truth.speed
+        map_faults = [k for k in MAP_FAULTS if k in self.windows]
+        if map_faults and not any(self.active(k, now) for k in map_faults):
+            return False  # the map fault first: then only the raw sensors show it
         if kind == "popup":
             # at cruise: braking from an acceleration would first need a jerk-limited ramp
             if speed < p.popup_speed_mps or abs(self.accel) > 0.05:
                 return False
             braking = speed * speed / (2 * self.profile.max_decel_mps2)
-            gap = speed * p.popup_reaction_s + p.popup_braking_factor * braking
+            gap = p.popup_gap_m or speed * p.popup_reaction_s + p.popup_braking_factor * braking
             r = p.popup_radius_m
             placed = self._straight_ahead(gap + 2 * r + 0.5)
             if placed is None:
@@ -396,10 +469,47 @@ class FaultInjector(Node):
         world.dynamic = world.dynamic + (obstacle,)
         self.count(kind)
         event.update(min_clearance_m=math.inf, contact=False, contact_speed_mps=0.0,
-                     stop_m=None, _start=(truth.x, truth.y), _obstacle=obstacle)
+                     stop_m=None, needed_s=None, reaction_ms=None, _guard_s=None,
+                     _start=(truth.x, truth.y), _obstacle=obstacle)
         self.events.append(event)
         self._followed.append(event)
         return True
+
+    def _saw(self, scan: LaserScan) -> None:
+        """After each scan: would the command steering asks for, rolled out from the true
+        state by the guard's base model, meet a world fault's obstacle? The first such scan
+        is the one the guard must brake at (``needed_s``)."""
+        if self.guard is None or self._asked is None:
+            return
+        now = self.clock()
+        t = self.simulation.robot.state
+        truth = PoseEstimate(now, t.x, t.y, t.psi, t.speed, t.spin)
+        command = (self._asked.speed, self._asked.spin)
+        for event in self._followed:
+            obstacle: MovingObstacle = event["_obstacle"]
+            if event["needed_s"] is None and obstacle.present(now) and math.isfinite(
+                    self.guard.first_hit(None, truth, command, outline(obstacle, now))):
+                event["needed_s"] = now
+                self._react(event)
+
+    def _asking(self, command: VelocityCommand) -> None:
+        self._asked = command
+
+    def _commanded(self, command: VelocityCommand) -> None:
+        """The guard's first cut of the speed steering asked for, after a world fault."""
+        if self._asked is None or command.speed == self._asked.speed:
+            return
+        for event in self._followed:
+            if event["_guard_s"] is None:
+                event["_guard_s"] = self.clock()
+                self._react(event)
+
+    @staticmethod
+    def _react(event: dict) -> None:
+        """``reaction_ms``: from the scan the guard had to brake at to its first cut (<= 0:
+        it cut a scan early, its points a little closer than the true outline)."""
+        if event["needed_s"] is not None and event["_guard_s"] is not None:
+            event["reaction_ms"] = 1000.0 * (event["_guard_s"] - event["needed_s"])
 
     def _follow(self, now: float) -> None:
         """Clearance, contact and stop distance of each world fault while it lasts."""

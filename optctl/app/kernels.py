@@ -28,6 +28,7 @@ import perception.raycast
 import perception.sonar_mapper
 import perception.vision.kernels
 import planning.fitting
+import planning.footprint
 import planning.grid_search
 import planning.lattice
 import robot_io.sim.camera
@@ -42,6 +43,7 @@ KERNEL_MODULES: tuple[types.ModuleType, ...] = (
     perception.sonar_mapper,
     perception.vision.kernels,
     planning.fitting,
+    planning.footprint,
     planning.grid_search,
     planning.lattice,
     robot_io.sim.camera,

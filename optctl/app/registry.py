@@ -115,6 +115,8 @@ NODE_FACTORIES: dict[str, Callable[[Config, RunContext], Node]] = {
     "steering": lambda c, run: Steering(c.steering, c.robot, cmd_topic="cmd_vel/steering",
                                         simulated_time=run.simulated_time),
     "collision_guard": lambda c, run: CollisionGuard(c.collision_guard, c.robot,
+                                                     sonar_beam_width_rad=(
+                                                         c.sonar_mapper.beam_width_rad),
                                                      policy=FootprintPolicy.for_rollouts(
                                                          c.robot, c.footprint,
                                                          c.collision_guard.padding_steps)),

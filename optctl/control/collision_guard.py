@@ -9,13 +9,22 @@ the speeds the pose estimate gives, follow the command through their first-order
 acceleration limit for ``hold_s``, then brake to rest. That matters at speed: a robot
 moving at 1 m/s needs a metre to stop, and while both wheels brake at their limit the
 spin they had is kept, so a "spin only" or "stop" command still sweeps an arc. The real
-footprint is tested along the whole sweep, stop included, against the fused C-space maps
-(full maps and the tiles between them, :class:`perception.cspace_input.CSpaceInput`) with
-the planner's own check (:class:`planning.footprint.FootprintPolicy`).
+footprint is tested along the whole sweep, stop included, with the planner's own check
+(:class:`planning.footprint.FootprintPolicy`) against two inputs:
+
+- the raw sensor points, independent of every mapper (Nav2's collision monitor works on
+  them): the latest scan's returns and the sonar echoes closer than ``sonar_reach_m`` (as
+  arcs across the beam), put in the map frame with the pose estimate of their arrival.
+  The bare body grown by the policy's ``point_margin_m`` may not meet them. A new reading
+  re-judges the last command at once, so an obstacle that appears is braked for within
+  the scan that shows it, not at the next map (``full_map_rate_hz``), and a mapper that
+  stops or freezes cannot blind the guard;
+- the fused C-space maps (full maps; :class:`perception.cspace_input.CSpaceInput`), what
+  the sensors no longer see (behind the robot, a spin's sweep) with the padded footprint.
 
 A command whose sweep is free passes; the guard's own stop then stays possible at the next
 command. Otherwise it sends, of "spin only" (forward speed dropped) and "stop", the first
-whose braking sweep is free, or else the one that meets the obstacle latest (the best
+whose braking sweep is free, or else the one that meets an obstacle latest (the best
 stop left). The footprint is padded (``footprint_padding_m``: what the estimate may be
 off by); the policy's escape rule lets a robot inside its padding already move on but not
 get closer, and one whose bare body the map shows touching (pushed, or the map moved) take
@@ -33,8 +42,16 @@ import numba as nb
 import numpy as np
 
 from optctl.core.config import param
+from optctl.core.geometry import sensor_pose
 from optctl.core.kinematics import arc_step, body_velocity, wheel_split
-from optctl.core.messages import CSpaceGrid, PoseEstimate, Status, VelocityCommand
+from optctl.core.messages import (
+    CSpaceGrid,
+    LaserScan,
+    PoseEstimate,
+    SonarPings,
+    Status,
+    VelocityCommand,
+)
 from optctl.core.node import Node
 from optctl.core.robot import Limits, RobotProfile
 from perception.cspace_input import CSPACE_TOPICS, CSpaceInput
@@ -61,10 +78,23 @@ class CollisionGuardParams:
                             doc="the bare body touching on the map already, a way out is "
                                 "rolled out with the command held this long (the escape "
                                 "rule itself is the footprint policy's)")
+    points_max_age_s: float = param(0.5, lo=0.0, hi=10.0,
+                                    doc="raw sensor points older than this are dropped (a "
+                                        "silent sensor is the watchdogs' to stop for)")
+    sonar_reach_m: float = param(0.6, lo=0.0, hi=10.0,
+                                 doc="sonar echoes closer than this join the raw points, as "
+                                     "arcs across the beam (0: none); further out a sonar "
+                                     "cannot say where across its cone the echo is, and "
+                                     "a wall at the cone's edge would stop the robot in "
+                                     "free space")
 
 
 #: integration step of a rollout (the simulated base's physics period)
 STEP_S = 0.01
+#: most motion between kept poses of a rollout (less where the map's cells are smaller)
+POSE_SPACING_M = 0.05
+#: spacing of the points along a sonar echo's arc
+ARC_SPACING_M = 0.05
 #: a wheel this slow has (with its lag) less than a millimetre left to travel
 REST_MPS = 0.01
 #: the robot's own kinematics (:mod:`optctl.core.kinematics`), compiled for the rollout
@@ -148,12 +178,38 @@ class BaseModel:
                       spacing_m, reach_m)
 
 
+def scan_points(scan: LaserScan, sensor: tuple[float, float, float]) -> np.ndarray:
+    """The scan's returns (M, 2) in the frame of ``sensor`` = the laser's (x, y, yaw)."""
+    keep = scan.valid()
+    r = scan.ranges[keep].astype(np.float64)
+    angles = sensor[2] + scan.angles()[keep]
+    return np.column_stack((sensor[0] + r * np.cos(angles), sensor[1] + r * np.sin(angles)))
+
+
+def sonar_points(pings: SonarPings, sensors: Sequence[tuple[float, float, float]],
+                 beam_width_rad: float, reach_m: float) -> np.ndarray:
+    """Points (M, 2) along the arc of each echo closer than ``reach_m``, across the beam;
+    ``sensors``: each sonar's (x, y, yaw), in the order of the ranges."""
+    out = [np.zeros((0, 2))]
+    for (x, y, yaw), r in zip(sensors, np.asarray(pings.ranges, dtype=np.float64),
+                              strict=False):
+        if not (math.isfinite(r) and pings.range_min <= r < pings.range_max and r <= reach_m):
+            continue
+        count = max(2, math.ceil(beam_width_rad * r / ARC_SPACING_M) + 1)
+        angles = yaw + np.linspace(-beam_width_rad / 2, beam_width_rad / 2, count)
+        out.append(np.column_stack((x + r * np.cos(angles), y + r * np.sin(angles))))
+    return np.concatenate(out)
+
+
 class CollisionGuard(Node):
-    """``cmd_vel/steering`` + ``pose_actual`` + ``cspace/*`` -> ``cmd_vel``."""
+    """``cmd_vel/steering`` + ``pose_actual`` + ``scan`` + ``sonar_pings`` + ``cspace/*``
+    -> ``cmd_vel``."""
 
     def __init__(self, params: CollisionGuardParams, profile: RobotProfile, *,
                  cmd_in_topic: str = "cmd_vel/steering", cmd_topic: str = "cmd_vel",
-                 pose_topic: str = "pose_actual", cspace_topics: Sequence[str] = CSPACE_TOPICS,
+                 pose_topic: str = "pose_actual", scan_topic: str = "scan",
+                 sonar_topic: str = "sonar_pings", sonar_beam_width_rad: float = 0.4,
+                 cspace_topics: Sequence[str] = CSPACE_TOPICS,
                  status_topic: str = "collision_guard/status", name: str = "collision_guard",
                  policy: FootprintPolicy | None = None):
         super().__init__(name, rate_hz=None)
@@ -165,54 +221,71 @@ class CollisionGuard(Node):
         self.base.sweep((0.0, 0.0, 0.0), 0.0, 0.0, (0.0, 0.0), 0.0, STEP_S, 1.0, 1.0)  # jit now
         self.cmd_in = self.subscribe(cmd_in_topic, VelocityCommand, depth=4)
         self.pose_in = self.subscribe(pose_topic, PoseEstimate)
-        # full maps only, as before this input was shared: with tiles at their rate the
-        # guard vetoes what the planner (on full maps) still plans through, and a corridor
-        # of the scenario suite is no longer reached; the guard's own inputs are redone on
-        # raw sensor points (issue "Safety channel on raw sensors")
+        self.scan_in = self.subscribe(scan_topic, LaserScan)
+        self.sonar_in = self.subscribe(sonar_topic, SonarPings)
+        self.lidar_mount = profile.lidar_mount
+        self.sonar_mounts = profile.sonar_mounts
+        self.sonar_beam_width_rad = sonar_beam_width_rad
+        #: source topic -> (arrival time, its latest points in the map frame)
+        self.readings: dict[str, tuple[float, np.ndarray]] = {}
+        # full maps only: with tiles at their rate the guard vetoes what the planner (on
+        # full maps) still plans through, and a corridor of the scenario suite is no
+        # longer reached; what is new near the robot the raw points bring at sensor rate
         self.cspace = CSpaceInput(self, cspace_topics, tiles=False)
         self.cmd_out = self.advertise(cmd_topic, VelocityCommand)
         self.status_out = self.advertise(status_topic, Status, latched=True)
         self.stops = 0
         self.spin_only = 0
         self._state = ""
+        #: the last command in, and what was sent for it (re-judged on each new reading)
+        self._last: tuple[VelocityCommand, VelocityCommand] | None = None
 
-    def sweep(self, grid: CSpaceGrid, pose, command: tuple[float, float],
+    def sweep(self, grid: CSpaceGrid | None, pose, command: tuple[float, float],
               hold_s: float | None = None) -> np.ndarray:
         """The poses the base passes through under ``command`` (see the module doc)."""
         p = self.params
         speed = pose.speed if math.isfinite(pose.speed) else 0.0
         spin = pose.spin if math.isfinite(pose.spin) else 0.0
+        spacing = POSE_SPACING_M if grid is None else min(POSE_SPACING_M,
+                                                          grid.resolution_m / 2)
         return self.base.sweep((pose.x, pose.y, pose.psi), speed, spin, command,
                                p.hold_s if hold_s is None else hold_s, p.max_rollout_s,
-                               grid.resolution_m / 2, self.policy.circumscribed_radius_m)
+                               spacing, self.policy.circumscribed_radius_m)
 
-    def first_hit(self, grid: CSpaceGrid, pose, command: tuple[float, float]) -> float:
-        """Poses of the sweep (each ``resolution / 2`` of motion) before it first meets an
-        obstacle; inf if it never does. The sweep starts where the robot is, so the footprint
-        policy's escape rule applies: closer than its padding to an obstacle already (the map
-        moved, or the estimate), the robot keeps the clearance it has; one whose bare body
-        touches (pushed) may take a way out, judged on the command held ``escape_s``."""
+    def first_hit(self, grid: CSpaceGrid | None, pose, command: tuple[float, float],
+                  points: np.ndarray | None = None) -> float:
+        """Poses of the sweep (each at most ``POSE_SPACING_M`` or half a cell of motion)
+        before it first meets an obstacle of the map or a raw point; inf if it never does.
+        The sweep starts where the robot is, so the footprint policy's escape rule applies:
+        closer than its padding to an obstacle already (the map moved, or the estimate),
+        the robot keeps the clearance it has; one whose bare body touches (pushed) may take
+        a way out, judged on the command held ``escape_s``."""
+        points = np.zeros((0, 2)) if points is None else points
         poses = self.sweep(grid, pose, command)
-        escaping = self.policy.fitting_level(grid, poses[0]) is None
+        escaping = ((grid is not None and self.policy.fitting_level(grid, poses[0]) is None)
+                    or bool(self.policy.point_hits(points, poses[:1])[0]))
         if escaping:
             poses = self.sweep(grid, pose, command, self.params.escape_s)
-        hits = self.policy.hits(grid, poses, first_only=True, from_robot=True)
+        hits = self.policy.point_hits(points, poses, first_only=True, from_robot=True)
+        if grid is not None:
+            hits |= self.policy.hits(grid, poses, first_only=True, from_robot=True)
         if not hits.any():
             return math.inf
         return 0.0 if escaping else float(np.argmax(hits))  # a way out that touches again: no
 
-    def guard(self, command: VelocityCommand, pose, grid: CSpaceGrid | None
-              ) -> tuple[VelocityCommand, str]:
+    def guard(self, command: VelocityCommand, pose, grid: CSpaceGrid | None,
+              points: np.ndarray | None = None) -> tuple[VelocityCommand, str]:
         """The command to send, and why it was changed ("" if it was not)."""
-        if grid is None or pose is None or (command.speed == 0.0 and command.spin == 0.0):
+        if ((grid is None and (points is None or len(points) == 0)) or pose is None
+                or (command.speed == 0.0 and command.spin == 0.0)):
             return command, ""
-        if self.first_hit(grid, pose, (command.speed, command.spin)) == math.inf:
+        if self.first_hit(grid, pose, (command.speed, command.spin), points) == math.inf:
             return command, ""
         options = ((("spin_only", (0.0, command.spin)),) if command.spin != 0.0 else ()) + (
             ("stop", (0.0, 0.0)),)
         best, best_hit = "stop", -1.0
         for why, (speed, spin) in options:
-            hit = self.first_hit(grid, pose, (speed, spin))
+            hit = self.first_hit(grid, pose, (speed, spin), points)
             if hit == math.inf:
                 return VelocityCommand(command.stamp, speed, spin), why
             if hit >= best_hit:  # a tie goes to the plain stop (listed last)
@@ -220,22 +293,58 @@ class CollisionGuard(Node):
         spin = command.spin if best == "spin_only" else 0.0
         return VelocityCommand(command.stamp, 0.0, spin), best
 
+    def take_readings(self, pose, now: float) -> bool:
+        """Put new scans and pings in the map frame with ``pose``; True if there were any."""
+        scan = self.scan_in.take()
+        pings = self.sonar_in.take()
+        if pose is None:
+            return False
+        if scan:
+            sensor = sensor_pose(pose.x, pose.y, pose.psi, self.lidar_mount)
+            self.readings["scan"] = (now, scan_points(scan[-1], sensor))
+        if pings and self.params.sonar_reach_m > 0:
+            sensors = [sensor_pose(pose.x, pose.y, pose.psi, m) for m in self.sonar_mounts]
+            self.readings["sonar"] = (now, sonar_points(pings[-1], sensors,
+                                                        self.sonar_beam_width_rad,
+                                                        self.params.sonar_reach_m))
+        return bool(scan or pings)
+
+    def points(self, now: float) -> np.ndarray:
+        """The raw points of the readings younger than ``points_max_age_s``."""
+        fresh = [points for stamp, points in self.readings.values()
+                 if now - stamp <= self.params.points_max_age_s]
+        return np.concatenate(fresh) if fresh else np.zeros((0, 2))
+
     def step(self, now: float) -> None:
         pose = self.pose_in.latest()
         if pose is not None and not pose.is_finite:
             pose = None
+        fresh = self.take_readings(pose, now)
         grid = self.cspace.grid()
-        for command in self.cmd_in.take():
-            out, why = self.guard(command, pose, grid)
-            if why == "stop":
-                self.stops += 1
-            elif why == "spin_only":
-                self.spin_only += 1
-            self.cmd_out.publish(out)
-            state = why or "clear"
-            if state != self._state:
-                self._state = state
-                self.status_out.publish(Status(now, self.name, state,
-                                               "command would touch an obstacle" if why
-                                               else "", (("stops", self.stops),
-                                                         ("spin_only", self.spin_only))))
+        points = self.points(now)
+        commands = self.cmd_in.take()
+        if fresh and not commands and self._last is not None:
+            # the last command, judged again with what the sensors see now
+            command, sent = self._last
+            out, why = self.guard(command, pose, grid, points)
+            if (out.speed, out.spin) != (sent.speed, sent.spin) and why:
+                self._send(VelocityCommand(now, out.speed, out.spin), why, command, now)
+        for command in commands:
+            out, why = self.guard(command, pose, grid, points)
+            self._send(out, why, command, now)
+
+    def _send(self, out: VelocityCommand, why: str, command: VelocityCommand,
+              now: float) -> None:
+        if why == "stop":
+            self.stops += 1
+        elif why == "spin_only":
+            self.spin_only += 1
+        self.cmd_out.publish(out)
+        self._last = (command, out)
+        state = why or "clear"
+        if state != self._state:
+            self._state = state
+            self.status_out.publish(Status(now, self.name, state,
+                                           "command would touch an obstacle" if why
+                                           else "", (("stops", self.stops),
+                                                     ("spin_only", self.spin_only))))

@@ -2,9 +2,10 @@
 
 ``SimExecutor``: one thread, a simulated clock in integer nanoseconds, each periodic node
 stepped at ``round(k / rate)`` exactly (so a 50 Hz node gets exactly 50 steps per simulated
-second), ties broken by the order the nodes were added; nodes without a rate step whenever a
-message is waiting for them, right after the step that published it. Nothing depends on the
-wall clock, so a given seed gives a bit-identical run.
+second), ties broken by the order the nodes were added, unless a node names its next step
+(:meth:`Node.next_step_s`: a bag player steps at each recorded stamp); nodes without a rate
+step whenever a message is waiting for them, right after the step that published it. Nothing
+depends on the wall clock, so a given seed gives a bit-identical run.
 
 ``RealTimeExecutor``: a thread per node, the wall clock; periodic nodes on a drift-free
 timer, message-driven nodes woken by the bus, blocking drivers called back to back. A node
@@ -138,6 +139,17 @@ class SimExecutor:
                 return
         raise RuntimeError("on-message nodes kept triggering each other at one instant")
 
+    def _next_activation(self, order: int, t_ns: int, k: int) -> int | None:
+        """The clock time of activation ``k + 1`` of a node stepped at ``t_ns``: on its
+        rate's grid, or the time the node names (:meth:`Node.next_step_s`; None: none)."""
+        node = self.nodes[order]
+        due = node.next_step_s()
+        if due is None:
+            return self._period_base[order] + round((k + 1) * NS / node.rate_hz)
+        if not math.isfinite(due):
+            return None
+        return max(t_ns, round(due * NS))
+
     def run_until(self, end_s: float, until: Callable[[], bool] | None = None) -> float:
         """Step everything due before ``end_s``, then set the clock to ``end_s``.
 
@@ -153,9 +165,9 @@ class SimExecutor:
             self._now_ns = t_ns
             self._step(order)
             self._drain_messages()
-            rate = self.nodes[order].rate_hz
-            heapq.heappush(heap, (self._period_base[order] + round((k + 1) * NS / rate),
-                                  order, k + 1))
+            next_ns = self._next_activation(order, t_ns, k)
+            if next_ns is not None:
+                heapq.heappush(heap, (next_ns, order, k + 1))
             if until is not None and until():
                 return self.now
         if not self._stop:

@@ -97,6 +97,13 @@ class Node:
         """One activation at clock time ``now`` (seconds)."""
         raise NotImplementedError
 
+    def next_step_s(self) -> float | None:
+        """When the simulated-time executor steps this node next: None (the default) at
+        ``rate_hz``; a node whose steps follow recorded stamps (a bag player) names the
+        next one, which may be the current instant (inf: no further step). The real-time
+        executor always steps at the rate."""
+        return None
+
     def restart(self) -> None:
         """Called by the real-time executor after ``step`` raised; reset transient state."""
 

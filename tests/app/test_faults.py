@@ -146,18 +146,23 @@ def run_faulted(faults: FaultParams, duration_s: float, realtime=False, seed=2):
     return stack, injector
 
 
-def test_popup_inside_the_lookahead_gets_a_stop_short_of_it():
-    stack, injector = run_faulted(FaultParams(popup_speed_mps=0.8, **ONSET), 14.0)
-    stopped = []
-    stack.executor.bus.on("speed_profiler/status", lambda s: stopped.append(s.state))
+def run_until_popup_stopped(stack, injector, end_s: float) -> None:
+    """Run until 0.5 s after the pop-up's stop (or ``end_s``)."""
     try:
-        while stack.executor.now < 14.0:  # until 0.5 s after the stop
+        while stack.executor.now < end_s:
             stack.executor.run_for(0.5)
             if injector.events and injector.events[0]["stop_m"] is not None:
                 stack.executor.run_for(0.5)
                 break
     finally:
         stack.close()
+
+
+def test_popup_inside_the_lookahead_gets_a_stop_short_of_it():
+    stack, injector = run_faulted(FaultParams(popup_speed_mps=0.8, **ONSET), 14.0)
+    stopped = []
+    stack.executor.bus.on("speed_profiler/status", lambda s: stopped.append(s.state))
+    run_until_popup_stopped(stack, injector, 14.0)
     (event,) = injector.report()
     assert event["speed_mps"] >= 0.8 and "blocked" in stopped
     braking = event["speed_mps"] ** 2 / (2 * CONFIG.robot.max_decel_mps2)
@@ -193,4 +198,46 @@ def test_a_raising_node_is_restarted_with_backoff_while_the_robot_is_held_stoppe
     held = (stamps > 3.4) & (stamps < 4.0)  # after the brake ramp, before the restart
     assert held.any() and speed[held].max() < 0.05
     assert speed[stamps > 4.5].max() > 0.1  # moving again
+    assert stack.simulation.collisions == 0
+
+
+def test_a_popup_while_the_maps_are_frozen_is_stopped_for_by_the_guard_alone():
+    """The mappers keep sending the map they had (fresh stamps, no tiles): the planner and
+    the profiler are blind to a barrel that pops up, the guard's raw scan points are not.
+    The guard brakes at the scan after which the cruise would meet the barrel (or a scan
+    early), and the robot stops short of it."""
+    stack, injector = run_faulted(FaultParams(map_frozen_s=20.0, popup_speed_mps=0.8,
+                                              **ONSET), 16.0)
+    maps, tiles = [], []
+    stack.executor.bus.on("cspace/lidar", lambda m: maps.append(m))
+    stack.executor.bus.on("cspace/lidar/updates", lambda m: tiles.append(m.stamp))
+    run_until_popup_stopped(stack, injector, 16.0)
+    (event,) = injector.report()
+    onset = injector.windows["map_frozen"].start_s
+    frozen = [m for m in maps if m.stamp > onset + 0.6]
+    assert event["t_s"] >= onset and len(frozen) >= 2  # placed after the freeze began
+    assert all(np.array_equal(m.cells, frozen[0].cells) for m in frozen)
+    assert len({m.stamp for m in frozen}) == len(frozen)  # freshly stamped
+    assert not [t for t in tiles if t > onset + 0.05]
+    print(event)
+    assert event["needed_s"] is not None and event["reaction_ms"] <= 1000 / 75 + 10
+    assert not event["contact"] and stack.simulation.collisions == 0
+    assert event["stop_m"] is not None
+
+
+def test_killed_mappers_send_nothing_and_the_robot_is_stopped_for_stale_maps():
+    stack, injector = run_faulted(FaultParams(mapper_killed_s=3.0, **ONSET), 6.0)
+    maps, states = [], []
+    for topic in ("cspace/lidar", "cspace/sonar"):
+        stack.executor.bus.on(topic, lambda m: maps.append(m.stamp))
+    stack.executor.bus.on("speed_profiler/status", lambda s: states.append((s.stamp, s.state)))
+    try:
+        stack.executor.run_for(6.0)
+    finally:
+        stack.close()
+    window = injector.windows["mapper_killed"]
+    assert not [t for t in maps if window.start_s <= t < window.end_s]
+    assert [t for t in maps if t >= window.end_s]  # and they are back after it
+    assert any(state.startswith("stale_") and window.start_s < t < window.end_s
+               for t, state in states)
     assert stack.simulation.collisions == 0

@@ -11,14 +11,15 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from optctl.app.registry import Config
-from optctl.control.collision_guard import CollisionGuard, CollisionGuardParams
+from optctl.control.collision_guard import CollisionGuard, CollisionGuardParams, sonar_points
 from optctl.core.executors import SimExecutor
-from optctl.core.messages import CSpaceGrid, GroundTruth, PoseEstimate, VelocityCommand
+from optctl.core.messages import CSpaceGrid, GroundTruth, PoseEstimate, SonarPings, VelocityCommand
 from optctl.core.node import Node
 from perception.inflation import CostModel
-from robot_io.sim.scene import Pose2D, Scene, Wall
+from robot_io.sim.scene import MovingObstacle, Pose2D, Scene, Wall
 from robot_io.sim.simulation import build_simulation
 from robot_io.sim.world import World
 
@@ -130,3 +131,111 @@ def test_inside_the_padding_the_robot_keeps_its_clearance_and_touching_only_leav
     away = PoseEstimate(0.0, 5.0, 0.35, math.pi / 2)
     out, why = guard.guard(VelocityCommand(0.0, 0.5, 0.0), away, grid)
     assert why == "" and out.speed == 0.5
+
+
+class PopUp(Node):
+    """A barrel of radius 0.3 m appears ``gap_m`` ahead of the footprint's front, on the
+    robot's line, at the first step from ``at_s`` on."""
+
+    def __init__(self, sim, at_s: float, gap_m: float):
+        super().__init__("popup", rate_hz=100.0)
+        self.sim, self.at_s, self.gap_m = sim, at_s, gap_m
+        self.barrel: MovingObstacle | None = None
+
+    def step(self, now):
+        if self.barrel is None and now >= self.at_s:
+            state = self.sim.robot.state
+            front = max(x for x, _ in PROFILE.footprint)
+            self.barrel = MovingObstacle(x=state.x + front + self.gap_m + 0.3, y=state.y,
+                                         radius_m=0.3, appear_s=now)
+            self.sim.world.dynamic = (*self.sim.world.dynamic, self.barrel)
+
+
+class Cruise(Node):
+    """Asks for 1 m/s straight ahead, for ever (a stack that does not know the barrel)."""
+
+    def __init__(self):
+        super().__init__("cruise", rate_hz=50.0)
+        self.out = self.advertise("cmd_vel/steering", VelocityCommand)
+
+    def step(self, now):
+        self.out.publish(VelocityCommand(now, 1.0, 0.0))
+
+
+def run_popup(scan_topic: str = "scan"):
+    """No maps at all (a mapper that died before the run): the guard has its raw points."""
+    world = wall_world()
+    sim = build_simulation(world, CONFIG.robot, CONFIG.sim, seed=5, sensors=("lidar",))
+    popup = PopUp(sim, 3.0, 1.2)
+    guard = CollisionGuard(CollisionGuardParams(), PROFILE, scan_topic=scan_topic)
+    executor = SimExecutor([*sim.nodes, TruePose(None), Cruise(), popup, guard],
+                           raise_errors=True)
+    needed, braked = [], []
+
+    def saw(scan):  # the first scan after which the command in force must be braked for
+        if popup.barrel is None or needed:
+            return
+        t = sim.robot.state
+        truth = PoseEstimate(scan.stamp, t.x, t.y, t.psi, t.speed, t.spin)
+        if guard.first_hit(None, truth, (1.0, 0.0), circle(popup.barrel)) < math.inf:
+            needed.append(scan.stamp)
+
+    executor.bus.on("scan", saw)
+    executor.bus.on("cmd_vel", lambda c: braked.append(c.stamp)
+                    if popup.barrel and not braked and c.speed < 0.5 else None)
+    executor.run_until(7.0)
+    state = sim.robot.state
+    front = state.x + max(x for x, _ in PROFILE.footprint)
+    clearance = popup.barrel.x - popup.barrel.radius_m - front
+    return sim, guard, needed, braked, clearance
+
+
+def circle(barrel: MovingObstacle) -> np.ndarray:
+    """The barrel's outline as points 1 cm apart."""
+    angles = np.linspace(0.0, 2 * math.pi, int(2 * math.pi * barrel.radius_m / 0.01))
+    return np.column_stack((barrel.x + barrel.radius_m * np.cos(angles),
+                            barrel.y + barrel.radius_m * np.sin(angles)))
+
+
+def test_an_obstacle_that_pops_up_is_braked_for_within_the_scan_that_shows_it():
+    """With no map at all, a barrel that appears 1.2 m ahead at 1 m/s is stopped for from
+    the raw scan: the stop goes out at the instant of the first scan after which the
+    cruise, rolled out from the true state against the true barrel, would meet it (not
+    before: the guard is the last resort, the profiler brakes gently earlier when the map
+    has the barrel), and the robot comes to rest short of it. A guard with maps only, and
+    no map, runs into it."""
+    sim, guard, needed, braked, clearance = run_popup()
+    print(f"braking needed from the scan at {needed}, braked at {braked}, clearance at rest "
+          f"{clearance:.3f} m, contacts {sim.collisions}, stops {guard.stops}")
+    assert needed and braked
+    # at that instant (simulated time), or a scan before it (range noise, the margin)
+    assert needed[0] - 0.03 <= braked[0] <= needed[0] + 1e-9
+    assert sim.collisions == 0 and clearance > 0.0
+    assert abs(sim.robot.state.speed) < 0.01
+    blind_sim, *_ = run_popup(scan_topic="no_scan")
+    assert blind_sim.collisions > 0
+
+
+def test_raw_points_keep_the_margin_and_a_robot_that_close_may_only_back_away():
+    guard = CollisionGuard(CollisionGuardParams(), PROFILE)
+    front = max(x for x, _ in PROFILE.footprint)
+    ahead = lambda d: np.array([[front + d, 0.0]])  # noqa: E731 - a point d ahead
+    moving = PoseEstimate(0.0, 0.0, 0.0, 0.0, speed=0.5)
+    # at 0.5 m/s the base needs about 0.25 m (lag, then braking at the wheels' limit)
+    assert guard.guard(VelocityCommand(0.0, 0.5, 0.0), moving, None, ahead(0.2))[1] == "stop"
+    assert guard.guard(VelocityCommand(0.0, 0.5, 0.0), moving, None, ahead(0.45))[1] == ""
+    standing = PoseEstimate(0.0, 0.0, 0.0, 0.0)
+    near = ahead(0.03)  # inside the 0.05 m margin
+    assert guard.guard(VelocityCommand(0.0, 0.3, 0.0), standing, None, near)[1] == "stop"
+    out, why = guard.guard(VelocityCommand(0.0, -0.3, 0.0), standing, None, near)
+    assert why == "" and out.speed == -0.3  # away from it
+
+
+def test_sonar_echoes_become_arcs_across_the_beam_only_within_reach():
+    pings = SonarPings(0.0, np.array([0.5, 0.9, 5.0], dtype=np.float32), 0.1, 5.0)
+    sensors = [(0.0, 0.0, 0.0), (1.0, 0.0, math.pi / 2), (2.0, 0.0, 0.0)]
+    points = sonar_points(pings, sensors, 0.4, 0.6)
+    assert len(points) >= 5  # only the first: the second is beyond reach, the third no echo
+    assert np.allclose(np.hypot(*points.T), 0.5)
+    bearings = np.arctan2(points[:, 1], points[:, 0])
+    assert bearings.min() == pytest.approx(-0.2) and bearings.max() == pytest.approx(0.2)

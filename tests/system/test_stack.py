@@ -78,17 +78,28 @@ def test_bag_opens_with_plain_mcap_readers(recorded):
     assert topics["/scan"] == bag_summary(bag)["topics"]["scan"]
 
 
-def test_replaying_the_mapper_rebuilds_the_same_map(recorded, capsys):
+def test_replaying_the_mapper_rebuilds_the_same_map(recorded, tmp_path, capsys):
     bag, _ = recorded
-    assert main(["replay", str(bag), "--nodes", "lidar_mapper", "--json"]) == 0
+    replayed = tmp_path / "replayed"
+    assert main(["replay", str(bag), "--nodes", "lidar_mapper", "--record", str(replayed),
+                 "--json"]) == 0
     figures = _last_json(capsys.readouterr().out)
-    row = figures["outputs"]["cspace/lidar"]
-    # the map is published on the mapper's own clock (2 Hz), so the count may differ by the
-    # one map the recorded run published as it was stopped; the map itself must be the same
-    # to within a few cells of cost fall-off (a known, unexplained live/replay difference at
-    # full maps published in the tick of a GPS fix: 14 cells of 58,000 in this run)
-    assert abs(row["replayed"] - row["recorded"]) <= 1
-    assert row["map_agreement"] >= 0.9995
+    # the player delivers each input at its recorded instant and one publisher's messages
+    # at a time, so the mapper steps as it did live: in a tick where a scan and a pose
+    # coincide (every whole second, the GPS fix's tick) it publishes the full map between
+    # them, and it forgets (decay_per_s) at the recorded instants, not a 1 kHz grid's
+    for topic in ("cspace/lidar", "cspace/lidar/updates"):
+        row = figures["outputs"][topic]
+        assert row["replayed"] == row["recorded"]
+    assert figures["outputs"]["cspace/lidar"]["map_agreement"] == 1.0
+
+    def maps(path):
+        return [(stamp, grid.cells) for _, stamp, grid in live_messages(path, ["cspace/lidar"])]
+
+    # not only the last map: every map the replay published is the recorded one, cell for cell
+    live, again = maps(bag), maps(replayed)
+    assert [stamp for stamp, _ in again] == [stamp for stamp, _ in live]
+    assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(live, again, strict=True))
 
 
 def test_report_png_shows_the_run(recorded, tmp_path, capsys):
