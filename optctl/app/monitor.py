@@ -58,6 +58,8 @@ class RunMonitor:
     replans: int = 0
     plans: int = 0
     fallbacks: int = 0
+    #: steering's MPC fallbacks by cause (solver_failed, infeasible, over_budget)
+    fallback_reasons: dict[str, int] = field(default_factory=dict)
     done: bool = False
     truth: GroundTruth | None = None
     crawler: CrawlerState | None = None
@@ -142,7 +144,9 @@ class RunMonitor:
         self.replans = self.plans - counters.get("plans_goal", 0)
 
     def _steering_status(self, status: Status) -> None:
-        self.fallbacks = sum(v for k, v in status.counters if k.startswith("fallback_"))
+        self.fallback_reasons = {k.removeprefix("fallback_"): v for k, v in status.counters
+                                 if k.startswith("fallback_") and v}
+        self.fallbacks = sum(self.fallback_reasons.values())
 
     def unreachable(self, now: float) -> bool:
         """The planner reports a partial path and the robot has stood still at its end."""

@@ -200,6 +200,7 @@ def summarize(stack: Stack, config: Config, sim_time_s: float, wall_s: float) ->
         "plans": monitor.plans,
         "optimal_time_ratio": None if ratio is None else round(ratio, 3),
         "fallbacks": monitor.fallbacks,
+        "fallback_reasons": dict(monitor.fallback_reasons),
         "unreachable": monitor.gave_up or monitor.unreachable(sim_time_s),
         "partial_reported": monitor.planner_states.get("partial", 0) > 0,
         "planner_state": monitor.planner_state,
@@ -274,10 +275,14 @@ def summary_text(summary: dict) -> str:
         "all goals reached" if summary["reached"] == summary["goals"]
         else "stopped before reaching every goal")
     rows = {k: v for k, v in summary.items() if k not in ("outputs", "node_failures",
-                                                           "reason", "timing")}
+                                                           "reason", "timing",
+                                                           "fallback_reasons")}
     text = table(rows, title=f"optctl run: {verdict}")
     if summary.get("timing"):
         text += "\n" + timing_text(summary["timing"])
+    if summary.get("fallback_reasons"):
+        text += "\nMPC fallbacks: " + ", ".join(f"{k} x{v}" for k, v in
+                                                 summary["fallback_reasons"].items())
     if summary.get("node_failures"):
         text += "\nnode failures: " + ", ".join(f"{k} x{v}" for k, v in
                                                  summary["node_failures"].items())
