@@ -156,6 +156,7 @@ class FootprintPolicy:
         self.bare = self.ladder[-1]
         #: the body raw sensor points may not enter (:meth:`point_hits`)
         self.point_body = padded(self.bare, params.point_margin_m)
+        self.point_reach_m = float(np.max(np.hypot(*self.point_body.T)))
         self.circumscribed_radius_m = float(np.max(np.hypot(*self.footprint.T)))
         self._grid: tuple[CSpaceGrid, np.ndarray, np.ndarray] | None = None
         self._obstacles: tuple[CSpaceGrid, np.ndarray] | None = None
@@ -284,13 +285,14 @@ class FootprintPolicy:
         to it) is blocked where it is, unless the policy lets a touching robot leave: then
         it may go if it gets clear and keeps clear."""
         poses = np.ascontiguousarray(np.atleast_2d(poses), dtype=np.float64)
+        points = np.ascontiguousarray(points, dtype=np.float64)
         out = np.zeros(len(poses), dtype=bool)
         if len(points) and len(poses):
-            reach = float(np.max(np.hypot(*self.point_body.T)))
-            _point_hits(poses, np.ascontiguousarray(points, dtype=np.float64),
-                        self.point_body, reach, first_only and not from_robot, out)
+            _point_hits(poses, points, self.point_body, self.point_reach_m, first_only, out)
         if not (from_robot and len(out) and out[0]):
             return out
+        if first_only:  # the scan stopped at pose 0: the way out needs every pose
+            _point_hits(poses, points, self.point_body, self.point_reach_m, False, out)
         clear = int(np.argmin(out))
         if self.touching_may_leave and not out[clear:].any():
             return np.zeros(len(poses), dtype=bool)

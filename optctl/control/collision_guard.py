@@ -179,7 +179,8 @@ class BaseModel:
 
 
 def scan_points(scan: LaserScan, sensor: tuple[float, float, float]) -> np.ndarray:
-    """The scan's returns (M, 2) in the frame of ``sensor`` = the laser's (x, y, yaw)."""
+    """The scan's returns (M, 2) in the map frame, the laser at ``sensor`` = (x, y, yaw)
+    there."""
     keep = scan.valid()
     r = scan.ranges[keep].astype(np.float64)
     angles = sensor[2] + scan.angles()[keep]

@@ -13,6 +13,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from optctl.app.faults import outline
 from optctl.app.registry import Config
 from optctl.control.collision_guard import CollisionGuard, CollisionGuardParams, sonar_points
 from optctl.core.executors import SimExecutor
@@ -177,7 +178,7 @@ def run_popup(scan_topic: str = "scan"):
             return
         t = sim.robot.state
         truth = PoseEstimate(scan.stamp, t.x, t.y, t.psi, t.speed, t.spin)
-        if guard.first_hit(None, truth, (1.0, 0.0), circle(popup.barrel)) < math.inf:
+        if guard.first_hit(None, truth, (1.0, 0.0), outline(popup.barrel, scan.stamp)) < math.inf:
             needed.append(scan.stamp)
 
     executor.bus.on("scan", saw)
@@ -188,13 +189,6 @@ def run_popup(scan_topic: str = "scan"):
     front = state.x + max(x for x, _ in PROFILE.footprint)
     clearance = popup.barrel.x - popup.barrel.radius_m - front
     return sim, guard, needed, braked, clearance
-
-
-def circle(barrel: MovingObstacle) -> np.ndarray:
-    """The barrel's outline as points 1 cm apart."""
-    angles = np.linspace(0.0, 2 * math.pi, int(2 * math.pi * barrel.radius_m / 0.01))
-    return np.column_stack((barrel.x + barrel.radius_m * np.cos(angles),
-                            barrel.y + barrel.radius_m * np.sin(angles)))
 
 
 def test_an_obstacle_that_pops_up_is_braked_for_within_the_scan_that_shows_it():
