@@ -179,7 +179,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--only", help="run the scenarios whose name starts with this")
     parser.add_argument("--seeds", type=int, default=3,
-                        help="worlds per generated family (default 3: 22 scenarios)")
+                        help="worlds per generated family (default 3: 20 scenarios)")
     args = parser.parse_args(argv)
     config = Config()
     chosen = [s for s in scenarios(args.seeds) if not args.only or s.name.startswith(args.only)]

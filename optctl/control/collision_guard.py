@@ -321,10 +321,13 @@ class CollisionGuard(Node):
         if pose is not None and not pose.is_finite:
             pose = None
         fresh = self.take_readings(pose, now)
-        grid = self.cspace.grid()
-        points = self.points(now)
+        grid = self.cspace.grid()  # fused as maps arrive, off the commands' path
         commands = self.cmd_in.take()
-        if fresh and not commands and self._last is not None:
+        rejudge = fresh and not commands and self._last is not None
+        if not (commands or rejudge):
+            return  # a pose or a map alone: nothing to judge
+        points = self.points(now)
+        if rejudge:
             # the last command, judged again with what the sensors see now
             command, sent = self._last
             out, why = self.guard(command, pose, grid, points)
