@@ -7,6 +7,17 @@ Updates are weighted by ``1 - (bearing / half_width)^2``, so the cone's axis cou
 its edges little; the arc's evidence is spread over it (one ``target_width_m`` target's
 worth), so a wide arc at long range cannot paint a wall where there is one small object.
 A reading at or beyond ``range_max`` (no echo) clears the cone only.
+Pings from one place are not independent: a sonar that stands still with a box corner at
+the edge of its cone hears the same echo every time, and counting each would paint the
+whole arc across free space. So one view (the sonar's pose and range, within
+``view_change_m``, ``view_change_rad`` and twice ``range_uncertainty_m``) counts
+``pings_per_view`` times, enough to mark an unknown cell on the axis of a near echo
+occupied; its further echoes say nothing new about the arc until the robot moves or turns,
+or the range changes. They do say it is still so: they hold the arc's cells where the
+counted pings left them, against forgetting, so a robot standing beside a wall only its
+sonars see does not forget the wall while it looks at it. The free part of the cone counts
+at every ping, as before: nothing lies nearer than the echo anywhere across the cone, which
+does not depend on where the echo came from.
 Each sonar's mount comes from ``RobotProfile.sonar_mounts``, in the order of the ranges.
 Same grid, C-space and publication as the LIDAR mapper (:mod:`perception.mapper_base`).
 """
@@ -40,6 +51,13 @@ class SonarMapperParams:
     log_odds_min: float = param(-2.0, lo=-50.0, hi=0.0)
     log_odds_max: float = param(3.5, lo=0.0, hi=50.0)
     decay_per_s: float = param(0.05, lo=0.0, hi=100.0, doc="forgetting toward unknown")
+    pings_per_view: int = param(3, lo=1, hi=1000,
+                                doc="echoes of one sonar from one view whose arc counts (one "
+                                    "observation's weight); more say nothing new")
+    view_change_m: float = param(0.05, lo=0.0, hi=10.0,
+                                 doc="a sonar moved this far is at a new view")
+    view_change_rad: float = param(0.1, lo=0.0, hi=math.pi,
+                                   doc="a sonar turned this far is at a new view")
 
 
 def sonar_model(params: SonarMapperParams) -> LogOddsModel:
@@ -58,6 +76,13 @@ class SonarMapper:
         self.grid, self.cspace = build_grid(params.grid, sonar_model(params), robot, center)
         self.bad_pings = 0
         self.pings = 0
+        self.repeated_pings = 0
+        # per sonar: the view its pings last counted from (x, y, yaw, range) and how often
+        self._views: list[tuple[float, float, float, float] | None] = [None] * len(self.mounts)
+        self._view_counts = [0] * len(self.mounts)
+        # per sonar: its view's arc cells (rows, cols), their log-odds after its last
+        # counted ping, and the grid origin the cells refer to
+        self._held: list[tuple | None] = [None] * len(self.mounts)
         # load the kernels now (numba's cache), not at the first ping on the move
         none = np.zeros(0)
         _cone_cells(np.zeros((0, 4), dtype=np.int64), none, none, none, none, none,
@@ -66,9 +91,10 @@ class SonarMapper:
 
     def cone_cells(self, sx: np.ndarray, sy: np.ndarray, yaw: np.ndarray, r: np.ndarray,
                    echo: np.ndarray):
-        """(rows, cols, deltas) of the readings of one ping, one per sonar in the arrays:
-        every arc cell (sonar by sonar) before every free one, so a cell on one cone's arc
-        and another's free part counts as hit. Each cone is tested over the box of its
+        """(rows, cols, deltas, arcs) of the readings of one ping, one per sonar in the
+        arrays: every arc cell (sonar by sonar) before every free one, so a cell on one
+        cone's arc and another's free part counts as hit; ``arcs`` counts each cone's arc
+        cells. Each cone is tested over the box of its
         apex and 9 points of its rim; the cells of all the boxes are laid out flat, one box
         after the other, for numpy's vectorised ``arctan2`` between two numba passes. The
         grid must already contain the cones."""
@@ -90,8 +116,9 @@ class SonarMapper:
                                cell(np.minimum(xs.min(axis=1), sx), g.origin_x),
                                cell(np.maximum(xs.max(axis=1), sx), g.origin_x) + 1))
         dx, dy = _cone_offsets(box, sx, sy, g.origin_x, g.origin_y, res)
-        rows, cols, weight, arcs = _cone_cells(box, np.arctan2(dy, dx), dx, dy, yaw, r, echo,
-                                               half, max(p.range_uncertainty_m, 0.5 * res))
+        rows, cols, weight, arcs = _cone_cells(
+            box, np.arctan2(dy, dx), dx, dy, yaw, r, echo, half,
+            max(p.range_uncertainty_m, 0.5 * res))
         # the echo came from somewhere on the arc, not from all of it: spread one target's
         # worth of evidence over the arc, so only cells that several pings agree on (seen
         # from different places) become occupied, and phantom arc cells clear
@@ -103,7 +130,16 @@ class SonarMapper:
             spread = min(1.0, target_cells / weight[arc].sum()) if arcs[k] else 1.0
             deltas[arc] = p.log_odds_hit * spread * weight[arc]
         deltas[bounds[-1]:] = p.log_odds_miss * weight[bounds[-1]:]
-        return rows, cols, deltas
+        return rows, cols, deltas, arcs
+
+    def _same_view(self, last: tuple[float, float, float, float] | None,
+                   view: tuple[float, float, float, float]) -> bool:
+        if last is None:
+            return False
+        p = self.params
+        return (math.hypot(view[0] - last[0], view[1] - last[1]) < p.view_change_m
+                and abs(math.remainder(view[2] - last[2], 2 * math.pi)) < p.view_change_rad
+                and abs(view[3] - last[3]) <= 2 * p.range_uncertainty_m)
 
     def integrate(self, pings: SonarPings, pose: tuple[float, float, float]) -> str | None:
         if len(pings.ranges) != len(self.mounts):
@@ -118,17 +154,54 @@ class SonarMapper:
         self.grid.ensure_contains(x - reach, y - reach, x + reach, y + reach,
                                   self.params.grid.growth_margin_m)
         cones = []
-        for mount, r in zip(self.mounts, pings.ranges.astype(np.float64).tolist(), strict=True):
+        sonars = []
+        for i, (mount, r) in enumerate(zip(self.mounts, pings.ranges.astype(np.float64).tolist(),
+                                           strict=True)):
             if math.isnan(r) or r < max(pings.range_min, 0.0):
                 self.bad_pings += 1
                 continue
-            cones.append((*sensor_pose(*pose, mount), min(r, pings.range_max),
-                          r < pings.range_max))
+            view = (*sensor_pose(*pose, mount), min(r, pings.range_max))
+            if not self._same_view(self._views[i], view):
+                self._views[i], self._view_counts[i] = view, 0
+            self._view_counts[i] += 1
+            sonars.append(i)
+            cones.append((*view, r < pings.range_max))
         if cones:
             sx, sy, yaw, r, echo = (np.array(v) for v in zip(*cones, strict=True))
-            self.grid.apply(*self.cone_cells(sx, sy, yaw, r, echo))
+            rows, cols, deltas, arcs = self.cone_cells(sx, sy, yaw, r, echo)
+            counts = np.array([self._view_counts[i] for i in sonars])
+            repeated = counts > self.params.pings_per_view
+            self.repeated_pings += int(np.count_nonzero(repeated & echo))
+            self._hold([i for i, again in zip(sonars, repeated, strict=True) if again])
+            arc_of = np.repeat(np.arange(len(sonars)), arcs)  # the cone of each arc cell
+            keep = np.ones(len(rows), dtype=bool)
+            keep[:len(arc_of)] = ~repeated[arc_of]
+            self.grid.apply(rows[keep], cols[keep], deltas[keep])
+            ends = np.concatenate(([0], np.cumsum(arcs)))
+            g = self.grid
+            for k, i in enumerate(sonars):
+                if not repeated[k]:  # the arc as this counted ping left it, for _hold
+                    arc = slice(ends[k], ends[k + 1])
+                    self._held[i] = (rows[arc], cols[arc], g.logodds[rows[arc], cols[arc]],
+                                     g.origin_x, g.origin_y)
         self.pings += 1
         return None
+
+    def _hold(self, sonars: list[int]) -> None:
+        """Arc cells of the views these sonars still hear back up to where the views' counted
+        pings left them, if forgetting has lowered them since; nothing more."""
+        g = self.grid
+        res = g.resolution_m
+        parts = []
+        for i in sonars:
+            rows, cols, levels, origin_x, origin_y = self._held[i]
+            rows = rows + round((origin_y - g.origin_y) / res)  # the grid may have grown
+            cols = cols + round((origin_x - g.origin_x) / res)
+            deltas = levels - g.logodds[rows, cols]
+            up = deltas > 0
+            parts.append((rows[up], cols[up], deltas[up]))
+        if parts:
+            g.apply(*(np.concatenate(v) for v in zip(*parts, strict=True)))
 
 
 class SonarMapperNode(GridMapperNode):
@@ -149,7 +222,7 @@ class SonarMapperNode(GridMapperNode):
         return self.mapper.integrate(pings, pose)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cone_offsets(box, sx, sy, origin_x, origin_y, res):
     """x and y from each cone's apex to the centres of the cells of its box, flat."""
     n = 0
@@ -168,7 +241,7 @@ def _cone_offsets(box, sx, sy, origin_x, origin_y, res):
     return dx, dy
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cone_cells(box, angle, dx, dy, yaw, r, echo, half, band):
     """The cells of the cones (flat, as :func:`_cone_offsets` lays them out, with their
     ``angle`` from the apex): rows, cols and the weight ``1 - (bearing / half)²`` of every

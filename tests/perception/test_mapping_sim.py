@@ -15,7 +15,7 @@ from optctl.core.messages import GroundTruth, PoseEstimate, VelocityCommand
 from optctl.core.node import Node
 from perception.lidar_mapper import LidarMapperNode
 from perception.sonar_mapper import SonarMapperNode
-from robot_io.sim.scene import MovingObstacle, Pose2D, Wall
+from robot_io.sim.scene import Box, MovingObstacle, Pose2D, Wall
 from robot_io.sim.simulation import build_simulation
 from robot_io.sim.world import World, load_world
 
@@ -178,3 +178,38 @@ def test_sonar_map_sees_the_room():
           f"wall: {precision:.3f}; free cells truly free: {free_ok:.3f}")
     assert mapper.integrated > 150 and not mapper.rejected
     assert len(rows) > 200 and precision > 0.8 and free_ok > 0.99
+
+
+def test_a_robot_standing_by_a_box_corner_paints_no_sonar_arc_across_free_space():
+    # A 5 m wide corridor; the robot stands at (3, 0) for 60 s. The box's corner is at the
+    # edge of the 45-degree sonar's cone, 1.2 m out: only the cone's edge ray hits it, so
+    # the echo's arc runs from the corner across free space. Heard 600 times from one
+    # place, it used to be painted solid there.
+    walls = [Wall(start=(-1.0, -2.5), end=(10.0, -2.5)), Wall(start=(-1.0, 2.5), end=(10.0, 2.5)),
+             Wall(start=(-1.0, -2.5), end=(-1.0, 2.5)), Wall(start=(10.0, -2.5), end=(10.0, 2.5))]
+    corner = (3.905, 1.192)
+    box = Box(x=corner[0] - 0.3, y=(corner[1] + 2.5) / 2, size=(0.6, 2.5 - corner[1]))
+    world = World(name="corner", walls=walls, boxes=[box], start=Pose2D(3.0, 0.0, 0.0))
+    sim, mapper, ex = _run(world, ("sonar",), SonarMapperNode, "sonar_mapper")
+    truth = world.occupancy(mapper.grid.resolution_m)
+    near = ndimage.binary_dilation(truth.cells == 100, np.ones((7, 7), bool))  # 0.15 m
+    worst = 0
+    corner_evidence = 0.0
+    t = 0.0
+    while t < 60.0:
+        t += 1.0
+        ex.run_until(t)
+        g = mapper.grid
+        col, row = np.floor(g.to_cells(*corner)).astype(int)
+        corner_evidence = max(corner_evidence, g.logodds[row - 2:row + 3, col - 2:col + 3].max())
+        rows, cols = np.nonzero(g.occupied())
+        mx = g.origin_x + (cols + 0.5) * g.resolution_m
+        my = g.origin_y + (rows + 0.5) * g.resolution_m
+        worst = max(worst, int(np.sum(~_lookup(near, truth, mx, my))))
+    print(f"60 s standing: {mapper.integrated} pings, {mapper.mapper.repeated_pings} sonar "
+          f"readings from an unchanged view; at worst {worst} occupied cells > 0.15 m from "
+          f"any obstacle")
+    assert sim.collisions == 0 and mapper.integrated >= 590
+    assert worst == 0
+    # the corner itself was heard (its arc held evidence, only not enough for a wall)
+    assert corner_evidence > 0.1

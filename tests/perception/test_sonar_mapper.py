@@ -26,14 +26,41 @@ def polar(r, bearing, origin=(0.2, 0.0)):
 def test_echo_marks_the_arc_and_frees_the_cone():
     m = SonarMapper(SonarMapperParams(), ONE)
     half = 0.2  # default beam width 0.4 rad
-    for _ in range(8):  # one echo's evidence is spread over the arc: it takes several
-        assert m.integrate(SonarPings(0.0, [2.0], 0.1, 5.0), (0.0, 0.0, 0.0)) is None
+    # one echo's evidence is spread over the arc: it takes several views of the wall 2 m
+    # ahead (the robot backing away 6 cm a ping) to mark it
+    for k in range(8):
+        back = 0.06 * k
+        assert m.integrate(SonarPings(0.0, [2.0 + back], 0.1, 5.0), (-back, 0.0, 0.0)) is None
     assert value_at(m, *polar(2.0, 0.0)) > m.grid.model.occupied_above  # on the axis
     assert value_at(m, *polar(2.0, 0.15)) > 0  # across the arc, weighted down
     assert value_at(m, *polar(1.0, 0.1)) < m.grid.model.free_below  # inside the cone
     assert value_at(m, *polar(2.5, 0.0)) == 0  # beyond the echo: unseen
     assert value_at(m, *polar(1.0, half + 0.15)) == 0  # outside the cone
     assert m.grid.occupied().sum() > 5
+
+
+def test_one_view_counts_as_one_observation():
+    params = SonarMapperParams()
+    m = SonarMapper(params, ONE)
+    for _ in range(params.pings_per_view):  # a near wall, seen from where the robot stands
+        m.integrate(SonarPings(0.0, [0.5], 0.1, 5.0), (0.0, 0.0, 0.0))
+    axis = value_at(m, *polar(0.5, 0.0))
+    assert axis > m.grid.model.occupied_above
+    before = m.grid.logodds.copy()
+    for k in range(100):  # the same view again (range noise within the uncertainty)
+        m.integrate(SonarPings(0.0, [0.5 + 0.04 * (-1) ** k], 0.1, 5.0), (0.0, 0.01, 0.05))
+    assert m.repeated_pings == 100
+    assert value_at(m, *polar(0.5, 0.0)) == axis  # the arc got nothing more
+    assert np.all(m.grid.logodds <= before)  # the cone's free part counted each time
+    assert value_at(m, *polar(0.3, 0.0)) == m.grid.model.lo
+    # moved, turned or a new range: a new view, whose arc counts
+    step = 1.5 * params.view_change_m
+    for pose, r in (((step, 0.0, 0.0), 0.5 - step),
+                    ((0.0, 0.0, 1.5 * params.view_change_rad), 0.5), ((0.0, 0.0, 0.0), 0.3)):
+        before = m.grid.logodds.copy()
+        m.integrate(SonarPings(0.0, [r], 0.1, 5.0), pose)
+        assert (m.grid.logodds > before).any()
+    assert m.repeated_pings == 100
 
 
 def test_max_range_clears_only_and_bad_pings_are_counted():
@@ -57,12 +84,14 @@ def test_ring_node_maps_a_wall_in_the_world_frame():
     node.bind(bus)
     maps = []
     bus.on("cspace/sonar", maps.append)
-    # robot at (1, 1) facing +y; a wall 2 m ahead of the front sonar: y = 1 + 0.3 + 2
+    # robot at (1, 1) facing +y, backing away from a wall 2 m ahead of the front sonar:
+    # y = 1 + 0.3 + 2
     for k in range(12):
         t = 0.1 * k
-        bus.publish("pose_actual", PoseEstimate(t, 1.0, 1.0, math.pi / 2))
+        back = 0.06 * k
+        bus.publish("pose_actual", PoseEstimate(t, 1.0, 1.0 - back, math.pi / 2))
         ranges = np.full(8, 5.0)
-        ranges[0] = 2.0
+        ranges[0] = 2.0 + back
         bus.publish("sonar_pings", SonarPings(t, ranges, 0.1, 5.0))
         node.step(t)
     assert node.integrated == 12 and not node.rejected
