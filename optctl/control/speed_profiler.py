@@ -204,19 +204,28 @@ class PathChecker:
         the first starting where the robot is meant to be.
         """
         step = grid.resolution_m / 2  # the checker's spacing for a continuous motion
-        for k, (index, s_from, s_to, base) in enumerate(pieces):
+        poses, where, forward = [], [], []
+        for index, s_from, s_to, base in pieces:
             seg = segments[index]
             if s_to < s_from:
                 continue
             scale = self.radius if seg.seg_type == SegType.SPIN_IN_PLACE else 1.0
             n = max(1, math.ceil((s_to - s_from) * scale / step))
             s = np.linspace(s_from, s_to, n + 1)
-            poses = np.column_stack(geometry.pose_at(seg, s))
-            hit = np.flatnonzero(self.footprint.hits(grid, poses, first_only=True,
-                                                     from_robot=k == 0))
-            if hit.size:
-                return base + float(s[hit[0]])
-        return None
+            poses.append(np.column_stack(geometry.pose_at(seg, s)))
+            where.append(base + s)
+            # straight ahead from the pose before, except into a piece's first pose
+            ahead = np.full(n + 1, seg.seg_type == SegType.LINE)
+            ahead[0] = False
+            forward.append(ahead)
+        if not poses:
+            return None
+        # one motion from the robot, as the planner checks it: the escape rule runs on
+        # across the segments' ends
+        hit = np.flatnonzero(self.footprint.hits(grid, np.concatenate(poses), first_only=True,
+                                                 forward=np.concatenate(forward),
+                                                 from_robot=True))
+        return float(np.concatenate(where)[hit[0]]) if hit.size else None
 
 
 class SpeedProfiler(Node):

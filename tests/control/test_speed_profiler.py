@@ -5,12 +5,13 @@ import pytest
 
 from optctl.control.crawler import CrawlerParams, PathCrawler
 from optctl.control.speed_plan import Limits, braking_distance, plan
-from optctl.control.speed_profiler import SpeedProfiler, SpeedProfilerParams
+from optctl.control.speed_profiler import PathChecker, SpeedProfiler, SpeedProfilerParams
 from optctl.core.bus import Bus
 from optctl.core.messages import CSpaceGrid, PathList
 from optctl.core.robot import RobotProfile
 from perception.inflation import CostModel, inflate
 from planning import segments as sg
+from planning.footprint import FootprintPolicy, FootprintPolicyParams
 
 ROBOT = RobotProfile()
 LIM = sg.SegmentLimits(1.0, 1.2, 0.5, 0.5)
@@ -120,3 +121,22 @@ def test_desired_pose_waits_for_a_robot_that_does_not_follow():
         bus.publish("pose_actual", PoseEstimate(t, crawler.core.lseg - 0.1, 0.0, 0.0))
         t = run(crawler, profiler, t, 0.02)
     assert crawler.core.lseg > held + 1.0 and speeds[-1].stop_reason == ""
+
+
+def test_the_path_check_is_the_planners_across_segment_ends():
+    # alongside a wall, the bare body 0.07 m clear of it: the padding touches, so the
+    # escape rule lets the robot drive on along it for escape_m, whatever the segments
+    grid = grid_with_box(-1.0, 10.0, y0=ROBOT.footprint[0][1] + 0.07, y1=0.6)
+    lengths = (0.4, 0.6, 2.0)
+    segments, x = [], 0.0
+    for length in lengths:
+        segments.append(sg.line(x, 0.0, 0.0, length, LIM))
+        x += length
+    policy = FootprintPolicy(ROBOT, FootprintPolicyParams())
+    starts = np.concatenate(([0.0], np.cumsum(lengths)[:-1]))
+    pieces = [(k, 0.0, length, float(base))
+              for k, (length, base) in enumerate(zip(lengths, starts, strict=True))]
+    planner_says = policy.first_blocked_m(grid, segments)
+    profiler_says = PathChecker(policy).first_blocked(grid, segments, pieces)
+    assert policy.escape_m <= planner_says < policy.escape_m + 0.1
+    assert profiler_says == pytest.approx(planner_says, abs=0.03)
