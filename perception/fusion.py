@@ -148,7 +148,7 @@ def _diff_box(a: np.ndarray, b: np.ndarray) -> tuple[int, int, int, int] | None:
     return None if box[0] < 0 else box
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _diff_kernel(a, b, wide_a, wide_b):
     """:func:`_diff_box` on the cells ``a``, ``b`` and the same memory ``wide_*`` in words
     of ``a.shape[1] // wide_a.shape[1]`` cells: rows are read from the top and from the

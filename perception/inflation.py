@@ -155,7 +155,7 @@ class IncrementalCSpace:
         return changed
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def recost_runs(logodds, occupied_above, occ_tiles, occupied, shift, reach, cost_of_d2, costs):
     """Recompute ``costs`` within ``reach`` cells of the cells whose occupancy differs from
     ``occupied`` (the occupancy the costs were made from; brought up to date here): per
@@ -184,7 +184,7 @@ def recost_runs(logodds, occupied_above, occ_tiles, occupied, shift, reach, cost
                             max(0, c0 - reach), min(w, c1 + reach), reach, cost_of_d2, costs)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _recost_box(logodds, occupied_above, r0, r1, c0, c1, reach, cost_of_d2, costs):
     """Exact costs of the cells [r0, r1) x [c0, c1) from the occupancy within ``reach``."""
     h, w = logodds.shape
@@ -246,7 +246,7 @@ def _recost_box(logodds, occupied_above, r0, r1, c0, c1, reach, cost_of_d2, cost
             costs[row, col] = cost_of_d2[d2] if d2 < cost_of_d2.shape[0] else 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def compose_tiles(costs, logodds, tiles, shift, occupied_above, free_below, cells):
     """Write the int8 C-space of the set ``tiles`` (as :func:`compose`; the thresholds are
     float32, as numpy compares a float32 grid with a Python float); returns the mask of

@@ -59,7 +59,7 @@ def _extend(extent, r0, r1, c0, c1):
         extent[3] = max(extent[3], c1)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def integrate_beams(logodds, mark, flags, extent, shift, stamp, sx, sy, ex, ey, hit,
                     l_hit, l_miss, lo, hi, occupied_above, free_below, hit_margin):
     """Integrate one scan; coordinates are in cells from the grid's origin corner.
@@ -127,7 +127,7 @@ def integrate_beams(logodds, mark, flags, extent, shift, stamp, sx, sy, ex, ey, 
     return updates
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def apply_cells(logodds, mark, flags, extent, shift, stamp, rows, cols, deltas, lo, hi,
                 occupied_above, free_below):
     """Add ``deltas`` to cells in order, each cell at most once per ``stamp`` (sonar cones:
@@ -147,7 +147,7 @@ def apply_cells(logodds, mark, flags, extent, shift, stamp, rows, cols, deltas, 
     return updates
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def decay_cells(logodds, flags, extent, shift, amount, occupied_above, free_below):
     """Move every cell ``amount`` toward 0 (unknown), flagging tiles whose cells change
     state; only the ``extent`` that updates reached can be non-zero. Returns the number of

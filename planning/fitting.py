@@ -23,7 +23,7 @@ MAX_ARC_TURN_RAD = math.radians(150.0)
 _EPS = 1e-9
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _clean(pts, min_step_m):
     n = len(pts)
     keep = np.zeros(n, dtype=np.bool_)

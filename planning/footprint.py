@@ -341,7 +341,7 @@ def footprint_samples(footprint: Sequence[tuple[float, float]], spacing_m: float
     return np.concatenate(points)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _point_hits(poses, points, polygon, reach, first_only, out):
     """``out[i]``: a point inside ``polygon`` (body frame, even-odd rule) placed at pose i;
     points further than ``reach`` from the pose are skipped."""

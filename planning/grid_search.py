@@ -36,7 +36,7 @@ _DR = np.array([-1, 1, 0, 0, -1, -1, 1, 1], dtype=np.int64)
 _DC = np.array([0, 0, -1, 1, -1, 1, -1, 1], dtype=np.int64)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def heap_push(hf, hg, hn, size, f, g, n):
     """Insert into a binary heap ordered by lower f, then higher g (deeper on ties)."""
     i = size
@@ -54,7 +54,7 @@ def heap_push(hf, hg, hn, size, f, g, n):
     hn[i] = n
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def heap_pop(hf, hg, hn, size):
     """Drop the root; ``size`` is the size after removal."""
     f, g, n = hf[size], hg[size], hn[size]
@@ -77,7 +77,7 @@ def heap_pop(hf, hg, hn, size):
     hn[i] = n
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def heap_grow(hf, hg, hn, size):
     cap = 2 * len(hf)
     nf = np.empty(cap)
@@ -89,13 +89,13 @@ def heap_grow(hf, hg, hn, size):
     return nf, ng, nn
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _octile(r0, c0, r1, c1):
     dr, dc = abs(r0 - r1), abs(c0 - c1)
     return max(dr, dc) + (SQRT2 - 1.0) * min(dr, dc)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _astar(w, start, goal, g, parent, stamp, query, h_weight):
     """A* with a lazy binary heap; returns (reached goal, end cell, expansions).
 
@@ -161,13 +161,13 @@ def _astar(w, start, goal, g, parent, stamp, query, h_weight):
     return False, best, expanded
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _free(wf, rows, cols, r, c):
     """Free cell of a padded grid (its border is blocked, so no bounds checks)."""
     return wf[r * cols + c] < np.inf
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _jump_straight(wf, rows, cols, r, c, dr, dc, goal):
     """Jump Point Search along a row or column (no corner cutting): the next jump point."""
     while True:
@@ -188,7 +188,7 @@ def _jump_straight(wf, rows, cols, r, c, dr, dc, goal):
         c += dc
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _jump(wf, rows, cols, r, c, dr, dc, goal):
     if dr == 0 or dc == 0:
         return _jump_straight(wf, rows, cols, r, c, dr, dc, goal)
@@ -207,12 +207,12 @@ def _jump(wf, rows, cols, r, c, dr, dc, goal):
         c += dc
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _sign(v):
     return (v > 0) - (v < 0)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _jps(w, start, goal, g, parent, stamp, query):
     """Jump Point Search (Harabor & Grastien 2011) for uniform grids, no corner cutting.
 
@@ -314,7 +314,7 @@ def _padded(w: np.ndarray) -> np.ndarray:
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _trace(parent, end, cols):
     """The cell path to ``end``, with straight and diagonal runs between links filled in."""
     n = 1
@@ -340,14 +340,14 @@ def _trace(parent, end, cols):
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _cell_w(w, r, c):
     if r < 0 or r >= w.shape[0] or c < 0 or c >= w.shape[1]:
         return np.inf
     return w[r, c]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def line_cost(w, x0, y0, x1, y1):
     """Highest ``w`` on the cells a line touches (``inf``: it touches a blocked cell).
 
@@ -396,7 +396,7 @@ def line_cost(w, x0, y0, x1, y1):
     return worst
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _turn_points(cells, cols):
     """Indices of the cells where the step direction changes (plus both ends)."""
     n = len(cells)
@@ -410,7 +410,7 @@ def _turn_points(cells, cols):
     return np.nonzero(keep)[0]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _pull(w, cells, x0, y0, x1, y1):
     """String pulling over the cell path; returns (M, 2) waypoints (x, y) in cell units.
 
@@ -458,7 +458,7 @@ def _pull(w, cells, x0, y0, x1, y1):
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _pull_polyline(w, pts):
     """Greedy line-of-sight reduction of a collision-free polyline (cell units), with the
     same rule as :func:`_pull`: a shortcut may not touch higher ``w`` than what it replaces."""
@@ -482,7 +482,7 @@ def _pull_polyline(w, pts):
     return out[:count + 1].copy()
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _coarsen(w):
     """2×2 max-pooling (a block is as costly as its worst cell; partial edge blocks are
     blocked), so a path on the coarse grid is collision-free on the fine one."""
@@ -648,7 +648,7 @@ def polyline_collisions(blocked: np.ndarray, points: np.ndarray, step: float = 4
     return int(bad.sum())
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _is_obstacle(lethal, memo, r, c, disk, unseen_solid):
     """Is lethal cell (r, c) an obstacle behind the inflation, i.e. is every cell of the
     disk around it lethal? (Off the grid counts as lethal, so border walls stay walls.)
@@ -670,7 +670,7 @@ def _is_obstacle(lethal, memo, r, c, disk, unseen_solid):
     return hit
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def footprint_hits(lethal, memo, origin_x, origin_y, resolution, poses, forward, perimeter,
                    front, polygon, disk, first_only, from_robot):
     """Per pose: does the footprint meet an obstacle behind a C-space map? With

@@ -94,7 +94,7 @@ def lattice_masks(obstacles: np.ndarray, resolution_m: float, origin_x: float,
     return LatticeMasks(pose_free, spin_free, resolution_m, origin_x, origin_y)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _search(pose_free, spin_free, w, step_cost, dirs, spin_cost, starts, goal_r, goal_c,
             h_weight, max_expansions):
     """A* over (heading, row, col) states; the state path (goal first) or an empty one.

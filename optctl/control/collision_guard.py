@@ -102,7 +102,7 @@ _arc_step = nb.njit(cache=True)(arc_step)
 _body_velocity = nb.njit(cache=True)(body_velocity)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _sweep(x, y, psi, left, right, target_left, target_right, hold_s, dt, decay, dv_max,
            track, max_s, rest, spacing, reach):
     """Poses (N, 3) of the base: wheels ``left``/``right`` follow the targets through the

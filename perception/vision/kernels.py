@@ -50,7 +50,7 @@ def _hsv(b, g, r, sdiv, hdiv):
     return h, s, v
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def hsv_range(image, lo, hi, sdiv, hdiv, out):
     """``out`` (uint8) = 1 where the HSV of the BGR ``image`` lies in [``lo``, ``hi``]
     (hue wrapping through red when ``lo[0] > hi[0]``), as ``cv2.cvtColor`` then
@@ -85,7 +85,7 @@ def hsv_range(image, lo, hi, sdiv, hdiv, out):
             out[y, x] = 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def hsv_image(image, sdiv, hdiv):
     """The whole HSV image by :func:`_hsv`, for checking it against OpenCV."""
     out = np.empty(image.shape, dtype=np.uint8)
@@ -97,7 +97,7 @@ def hsv_image(image, sdiv, hdiv):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _add_column(src, hist, x, y0, y1, sign, median, below):
     """Add (``sign`` 1) or remove (-1) the column ``x``, rows ``y0..y1`` (clamped into the
     image) from the histogram; returns the new count of values below ``median``."""
@@ -111,7 +111,7 @@ def _add_column(src, hist, x, y0, y1, sign, median, below):
     return below
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def median_at(src, want, ksize, out):
     """``out[y, x]`` = median of the ``ksize`` x ``ksize`` window of ``src`` (uint8) around
     every pixel with ``want[y, x]``, the image's edge rows and columns repeated beyond it,
@@ -152,7 +152,7 @@ def median_at(src, want, ksize, out):
                 x += 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def mark_sources(ys, xs, height, width, need):
     """Set in ``need`` the pixels a bilinear resize from ``need``'s size to ``height`` x
     ``width`` reads for the pixels (``ys``, ``xs``): the two neighbours along each axis,
@@ -167,7 +167,7 @@ def mark_sources(ys, xs, height, width, need):
                 need[yy, xx] = True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def box_share_above(ys, xs, win, part, whole, threshold):
     """For the pixels (``ys``, ``xs``): is the ``win`` x ``win`` box mean of one 0/1 mask
     over that of another above ``threshold``? ``part`` and ``whole`` are ``cv2.integral``
@@ -186,7 +186,7 @@ def box_share_above(ys, xs, win, part, whole, threshold):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def seen_cells(points, pixels, labels, frame, pose_x, pose_y, psi, origin_x, origin_y,
                inv_res, r0, c0, seen):
     """Mark in the window ``seen`` (top-left cell ``r0``, ``c0``) the cell of every base_link
@@ -211,7 +211,7 @@ def seen_cells(points, pixels, labels, frame, pose_x, pose_y, psi, origin_x, ori
     return visible
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def window_updates(seen, weight, r0, c0, miss, gain):
     """Grid rows, columns and log-odds steps ``miss + gain * weight`` (float32, as numpy
     computes them for a float32 ``weight``) of the set cells of the window ``seen``, in

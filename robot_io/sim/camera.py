@@ -100,7 +100,7 @@ def _sky(dz: np.ndarray) -> np.ndarray:
 # a solid's hit (bit 24 set) or 0. The per-pixel loops are branch-free so that they
 # vectorise.
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _pack(b, g, r, shade):
     """BGR (float32 channels times float32 ``shade``, clipped, truncated) with bit 24 set."""
     lo, hi = np.float32(0.0), np.float32(255.0)
@@ -109,7 +109,7 @@ def _pack(b, g, r, shade):
             | np.uint32(min(max(r * shade, lo), hi)) << np.uint32(16) | np.uint32(1 << 24))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _cylinder_tile(rx, ry, rz, c, s, origin, row, width, tile, depth, col):
     """A barrel's side, then its top cap, over the pixels of one tile."""
     ox, oy, oz = origin[0] - row[CX], origin[1] - row[CY], origin[2]
@@ -149,7 +149,7 @@ def _cylinder_tile(rx, ry, rz, c, s, origin, row, width, tile, depth, col):
             cl[k] = (lit if side else plain) if win else cl[k]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _prism_tile(rx, ry, rz, c, s, origin, row, width, tile, depth, col):
     """A wall or box over the pixels of one tile: slab test in the prism's own axes; a slab
     whose bounds are NaN (the ray in its plane) is skipped."""
@@ -180,7 +180,7 @@ def _prism_tile(rx, ry, rz, c, s, origin, row, width, tile, depth, col):
             cl[k] = packed if win else cl[k]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _outline(base, n, height, origin, c, s, rotation, hull):
     """The image-plane outline of the vertical prism over ``base[:n]`` (world x, y) from
     z = 0 to ``height``: its convex hull, clipped NEAR_M in front of the camera, in
@@ -233,7 +233,7 @@ def _outline(base, n, height, origin, c, s, rotation, hull):
     return max(size - 1, 1)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _overlaps(hull, m, lo_x, lo_y, hi_x, hi_y, box):
     """Whether the image-plane box (x0, y0, x1, y1) meets the convex outline ``hull[:m]``
     (bounding box ``lo``-``hi``): no axis of either separates them."""
@@ -249,7 +249,7 @@ def _overlaps(hull, m, lo_x, lo_y, hi_x, hi_y, box):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _nearest(row, origin):
     """A lower bound on the distance from the camera to any point of the solid."""
     ox, oy = origin[0] - row[CX], origin[1] - row[CY]
@@ -261,7 +261,7 @@ def _nearest(row, origin):
     return math.hypot(flat, max(origin[2] - row[HEIGHT], 0.0)) * (1 - 1e-9)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _reflect(p, n):
     """``cv2.BORDER_REFLECT`` of index ``p`` into [0, n)."""
     if 0 <= p < n:

@@ -25,7 +25,7 @@ INF = math.inf
 # --------------------------------------------------------------------------- ray casting
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cast_grid(ox, oy, dx, dy, max_range, grid, gox, goy, res):
     h, w = grid.shape
     if h == 0 or w == 0:
@@ -105,7 +105,7 @@ def _cast_grid(ox, oy, dx, dy, max_range, grid, gox, goy, res):
             return INF
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cast_segments(ox, oy, dx, dy, best, segments):
     for i in range(segments.shape[0]):
         ax = segments[i, 0]
@@ -126,7 +126,7 @@ def _cast_segments(ox, oy, dx, dy, best, segments):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cast_circles(ox, oy, dx, dy, best, circles):
     for i in range(circles.shape[0]):
         fx = ox - circles[i, 0]
@@ -145,7 +145,7 @@ def _cast_circles(ox, oy, dx, dy, best, circles):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def raycast_kernel(ox, oy, angles, max_range, grid, gox, goy, res, segments, circles):
     """Range of the first hit along each angle (inf when none within ``max_range``)."""
     n = angles.shape[0]
@@ -235,18 +235,18 @@ def _grid_numpy(ox, oy, dx, dy, max_range, grid, gox, goy, res):
 # --------------------------------------------------------------------------- collisions
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _orient(ax, ay, bx, by, cx, cy):
     v = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
     return 1 if v > 0.0 else (-1 if v < 0.0 else 0)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _on_segment(ax, ay, bx, by, px, py):
     return min(ax, bx) <= px <= max(ax, bx) and min(ay, by) <= py <= max(ay, by)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _segments_touch(ax, ay, bx, by, cx, cy, dx, dy):
     o1 = _orient(ax, ay, bx, by, cx, cy)
     o2 = _orient(ax, ay, bx, by, dx, dy)
@@ -260,7 +260,7 @@ def _segments_touch(ax, ay, bx, by, cx, cy, dx, dy):
             or (o4 == 0 and _on_segment(cx, cy, dx, dy, bx, by)))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _point_in_polygon(px, py, poly):
     inside = False
     n = poly.shape[0]
@@ -274,7 +274,7 @@ def _point_in_polygon(px, py, poly):
     return inside
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def polygons_touch(a, b):
     """True if polygons ``a`` (n,2) and ``b`` (m,2) overlap or touch (any shape)."""
     n, m = a.shape[0], b.shape[0]
@@ -288,7 +288,7 @@ def polygons_touch(a, b):
     return _point_in_polygon(a[0, 0], a[0, 1], b) or _point_in_polygon(b[0, 0], b[0, 1], a)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _segment_distance2(px, py, ax, ay, bx, by):
     ex, ey = bx - ax, by - ay
     l2 = ex * ex + ey * ey
@@ -297,7 +297,7 @@ def _segment_distance2(px, py, ax, ay, bx, by):
     return qx * qx + qy * qy
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def polygon_touches_circle(poly, cx, cy, r):
     if _point_in_polygon(cx, cy, poly):
         return True
@@ -309,7 +309,7 @@ def polygon_touches_circle(poly, cx, cy, r):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def collides_kernel(poly, quads, circles, grid, gox, goy, res):
     """True if polygon ``poly`` touches a quad (Q,4,2), a circle (K,3) or an occupied cell."""
     xmin, xmax = poly[:, 0].min(), poly[:, 0].max()
@@ -353,7 +353,7 @@ def collides_kernel(poly, quads, circles, grid, gox, goy, res):
 # --------------------------------------------------------------------------- rasterising
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rasterize_kernel(out, ox, oy, res, quads, circles, grid, gox, goy, gres):
     """Set ``out[row, col] = 100`` for every output cell whose interior meets an obstacle."""
     h, w = out.shape
@@ -411,7 +411,7 @@ def rasterize_kernel(out, ox, oy, res, quads, circles, grid, gox, goy, gres):
 _arc = njit(cache=True)(arc_step)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _placed(footprint, x, y, psi, out):
     c, s = math.cos(psi), math.sin(psi)
     for i in range(footprint.shape[0]):
@@ -420,7 +420,7 @@ def _placed(footprint, x, y, psi, out):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def free_fraction_kernel(footprint, x, y, psi, speed, spin, dt, quads, circles, grid, gox,
                          goy, res, iterations):
     """Largest fraction f of a constant (speed, spin) step whose end pose is free: 1.0 when
