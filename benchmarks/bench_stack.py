@@ -5,8 +5,9 @@ pops up on the path, one that moves away, and goals that cannot be reached. Ever
 generated from its seed here (nothing hand-placed to suit the planner), run with
 ``optctl.stack.run_stack`` exactly as ``optctl run`` does, and judged from the run's own
 summary: goals reached, collisions, whether an unreachable goal was reported as partial,
-the time taken against the time-optimal traversal of the final path, and the real-time
-factor.
+the time taken from the start against the time-optimal traversal of the way the planner
+finds with the whole world known (``optctl.app.optimum``: detours, waits and replans count),
+and the real-time factor.
 
     python -m benchmarks.bench_stack [--json] [--only NAME] [--seeds N]
 """

@@ -4,35 +4,33 @@ whether the nodes share this process or talk over Zenoh."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from optctl.control.speed_plan import Limits, plan
 from optctl.core.bus import Bus
 from optctl.core.messages import (
     CrawlerState,
     GroundTruth,
-    PathList,
     PoseEstimate,
     PoseGoal,
     SegType,
     Status,
 )
-from planning.segments import from_path_list
 
 
 @dataclass
 class GoalRecord:
-    goal_id: int
-    index: int
+    goal: PoseGoal
     started_s: float
+    #: the robot's true pose when the goal became current (None without a simulator)
+    start_pose: tuple[float, float, float] | None = None
     reached_s: float | None = None
-    final_path: PathList | None = None
 
 
 #: what the monitor listens to, in the order of its handlers (a process that runs the
 #: monitor without the nodes that publish these must import them, see ``distributed``)
 MONITOR_TOPICS = ("sim/ground_truth", "pose_actual", "crawler_des_state", "pose_goal",
-                  "path_list", "goal_publisher/status", "planner/status", "steering/status")
+                  "goal_publisher/status", "planner/status", "steering/status")
 
 
 def _lateral(x: float, y: float, state: CrawlerState) -> float:
@@ -60,6 +58,8 @@ class RunMonitor:
     fallbacks: int = 0
     #: steering's MPC fallbacks by cause (solver_failed, infeasible, over_budget)
     fallback_reasons: dict[str, int] = field(default_factory=dict)
+    #: MPC steps that took longer than the time budget but solved (their command was used)
+    late_solves: int = 0
     done: bool = False
     truth: GroundTruth | None = None
     crawler: CrawlerState | None = None
@@ -73,7 +73,7 @@ class RunMonitor:
 
     def attach(self, bus: Bus) -> RunMonitor:
         handlers = dict(zip(MONITOR_TOPICS, (
-            self._truth, self._pose, self._crawler, self._goal, self._path,
+            self._truth, self._pose, self._crawler, self._goal,
             self._goal_status, self._planner_status, self._steering_status), strict=True))
         for topic, handler in handlers.items():
             bus.on(topic, handler)
@@ -119,17 +119,14 @@ class RunMonitor:
     def _goal(self, goal: PoseGoal) -> None:
         self.current_goal = goal
         if goal.goal_id not in self.goals:
-            self.goals[goal.goal_id] = GoalRecord(goal.goal_id, goal.index, goal.stamp)
-
-    def _path(self, path: PathList) -> None:
-        record = self.goals.get(path.goal_id)
-        if record is not None and record.reached_s is None:
-            record.final_path = path
+            truth = self.truth if self.has_truth else None
+            self.goals[goal.goal_id] = GoalRecord(
+                goal, goal.stamp, None if truth is None else (truth.x, truth.y, truth.psi))
 
     def _goal_status(self, status: Status) -> None:
         reached = dict(status.counters).get("reached", self.reached)
         for record in self.goals.values():  # sub-goals 0 .. reached-1 are behind us
-            if record.index < reached and record.reached_s is None:
+            if record.goal.index < reached and record.reached_s is None:
                 record.reached_s = status.stamp
         self.reached = reached
         self.done = status.state == "done"
@@ -147,6 +144,7 @@ class RunMonitor:
         self.fallback_reasons = {k.removeprefix("fallback_"): v for k, v in status.counters
                                  if k.startswith("fallback_") and v}
         self.fallbacks = sum(self.fallback_reasons.values())
+        self.late_solves = dict(status.counters).get("late_solves", 0)
 
     def unreachable(self, now: float) -> bool:
         """The planner reports a partial path and the robot has stood still at its end."""
@@ -171,18 +169,17 @@ class RunMonitor:
         return "timeout", (f"time limit reached at {now:.1f} s with {self.reached}/"
                            f"{self.goal_count} goal(s) reached")
 
-    def optimal_time_ratio(self, profile) -> float | None:
-        """Worst (time to reach a goal) / (time-optimal traversal of the final path to it)."""
-        limits = Limits.from_robot(profile)
+    def optimal_time_ratio(self, optimal_s: Callable[[GoalRecord], float | None]
+                           ) -> float | None:
+        """Worst (time to reach a goal from when it became current) / (``optimal_s``: the
+        time-optimal traversal of the way to it with the whole world known)."""
         ratios = []
         for record in self.goals.values():
-            if record.reached_s is None or record.final_path is None:
+            if record.reached_s is None or record.start_pose is None:
                 continue
-            segments = from_path_list(record.final_path)
-            optimum = plan(segments, limits).time_s() if segments else 0.0
-            taken = record.reached_s - record.final_path.stamp
-            if optimum > 0.5:  # a goal reached with (almost) no motion has no ratio
-                ratios.append(taken / optimum)
+            optimum = optimal_s(record)
+            if optimum is not None and optimum > 0.5:  # a goal reached with (almost) no
+                ratios.append((record.reached_s - record.started_s) / optimum)  # motion
         return max(ratios) if ratios else None
 
 

@@ -12,6 +12,7 @@ from typing import TextIO
 from optctl.app.faults import FaultInjector, FaultParams
 from optctl.app.live_view import FoxgloveView
 from optctl.app.monitor import RunMonitor
+from optctl.app.optimum import optimal_time_s
 from optctl.app.registry import STACK_NODES, Config, RunContext, build_node, mission_of
 from optctl.core.bus import Bus
 from optctl.core.errors import UserError
@@ -182,7 +183,10 @@ class Progress:
 
 def summarize(stack: Stack, config: Config, sim_time_s: float, wall_s: float) -> dict:
     monitor = stack.monitor
-    ratio = monitor.optimal_time_ratio(config.robot)
+    world = None if stack.simulation is None else stack.simulation.world
+    ratio = None if world is None else monitor.optimal_time_ratio(
+        lambda record: optimal_time_s(world, config, record.goal, record.start_pose,
+                                      record.started_s))
     collisions = (None if stack.simulation is None
                   else max(monitor.collisions, stack.simulation.collisions))
     result, reason = monitor.result(sim_time_s, collisions)
@@ -208,8 +212,11 @@ def summarize(stack: Stack, config: Config, sim_time_s: float, wall_s: float) ->
         "reason": reason,
         "node_failures": dict(stack.executor.failures.counts),
         "outputs": list(stack.outputs),
+        # on the wall clock: each periodic node's timing, and the MPC steps that solved
+        # but took longer than the time budget as a whole (their commands were used)
         **({"timing": {name: timing.figures() for name, timing in
-                       stack.executor.timing.items()}}
+                       stack.executor.timing.items()},
+            "mpc_late_solves": monitor.late_solves}
            if isinstance(stack.executor, RealTimeExecutor) else {}),
     }
 

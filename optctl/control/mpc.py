@@ -65,7 +65,7 @@ class SolveStatus(Enum):
     SOLVED = "solved"
     FAILED = "solver_failed"  # no usable solution (iteration limit, NaN, ...)
     INFEASIBLE = "infeasible"
-    OVER_BUDGET = "over_budget"  # OSQP's time limit or the step's time budget
+    OVER_BUDGET = "over_budget"  # OSQP ran into its time limit
 
 
 #: a solve hook: called where OSQP would solve; a failure status replaces the solve,
@@ -198,6 +198,8 @@ class MpcController:
         n = self.horizon
         self.fallback = self.fallback or LinearLaw(self.limits)
         self.fallbacks = {s.value: 0 for s in SolveStatus if s is not SolveStatus.SOLVED}
+        #: solved steps that as a whole took longer than the budget (used all the same)
+        self.late_solves = 0
         self.solves = 0
         self.last_status: SolveStatus | None = None
         self._solve_hook: SolveHook | None = None
@@ -353,8 +355,7 @@ class MpcController:
             result, reason = None, forced.value
         else:
             result = self.solver.solve(raise_error=False)
-            reason = self._failure(result.info.status_val, result.x,
-                                   time.perf_counter() - start)
+            reason = self._failure(result.info.status_val, result.x)
         self.solves += 1
         self.last_status = SolveStatus.SOLVED if reason is None else SolveStatus(reason)
         if reason is not None:
@@ -363,6 +364,8 @@ class MpcController:
             out = self.fallback.command(pose, ref, last)
             return Command(out.speed, out.spin, f"fallback:{reason}",
                            (time.perf_counter() - start) * 1e3)
+        if time.perf_counter() - start > self.time_budget_s:
+            self.late_solves += 1
         z = result.x
         self._u_bar = z.reshape(n, NU)
         self._x_bar = (g @ z + f).reshape(n, NX)
@@ -370,11 +373,16 @@ class MpcController:
         speed, spin = saturate(float(z[0]), float(z[1]), last, self.limits)
         return Command(speed, spin, self.name, (time.perf_counter() - start) * 1e3)
 
-    def _failure(self, status, z, elapsed: float) -> str | None:
+    def _failure(self, status, z) -> str | None:
+        """Why a solve is unusable, or None. Over budget is OSQP's own time limit: the
+        solver ran out of time. A solution found is used even when the step as a whole ran
+        long (the interpreter busy with other nodes' threads before the solve): the law that
+        would replace it comes no sooner, and the executor's ``timing`` reports the step's
+        lateness."""
         status = int(status)
         if status in self._infeasible:
             return "infeasible"
-        if status == self._time_limit or elapsed > self.time_budget_s:
+        if status == self._time_limit:
             return "over_budget"
         if status not in self._solved or z is None or not np.all(np.isfinite(z)):
             return "solver_failed"

@@ -56,8 +56,9 @@ class SteeringParams:
     horizon_steps: int = param(20, lo=2, hi=500)
     horizon_dt_s: float = param(0.05, lo=0.001, hi=1.0)
     time_budget_ms: float = param(10.0, lo=0.0, hi=1000.0, open_lo=True,
-                                  doc="an MPC step over this falls back to the linear law "
-                                      "(on simulated time: SIMULATED_TIME_BUDGET_MS)")
+                                  doc="OSQP's time limit per solve: a solve that runs out "
+                                      "falls back to the linear law (on simulated time: "
+                                      "SIMULATED_TIME_BUDGET_MS)")
     max_iterations: int = param(400, lo=1, hi=100000)
     weight_following: float = param(20.0, lo=0.0, hi=1e6)
     weight_lateral: float = param(400.0, lo=0.0, hi=1e6)
@@ -278,6 +279,7 @@ class Steering(Node):
         counters = tuple(sorted(self.rejected.items())) + tuple(
             (f"fallback_{k}", v) for k, v in sorted(self.fallbacks.items())) + (
             ("stale_stops", self.stale_stops), ("unpreviewed", self.unpreviewed),
-            ("solves", getattr(self.controller, "solves", 0)))
+            ("solves", getattr(self.controller, "solves", 0)),
+            ("late_solves", getattr(self.controller, "late_solves", 0)))
         self.status_out.publish(Status(now, self.name, c.source if c else "idle", detail,
                                        counters))

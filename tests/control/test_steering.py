@@ -1,6 +1,7 @@
 """MPC steering: analytic cases, cvxpy agreement, fallbacks, bad input, closed loop."""
 
 import math
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -62,10 +63,24 @@ def test_forced_solver_failure_falls_back_and_is_counted():
     out = m.command(Pose(0.0, 0.1, 0.0), straight(), (0.8, 0.0))
     assert out.source == "fallback:infeasible" and m.fallbacks["infeasible"] == 1
     assert m.last_status is SolveStatus.INFEASIBLE
-    m.set_solve_hook(None)
-    m.time_budget_s = 1e-9
+    # OSQP out of time: over budget
+    m = MpcController(LIMITS, time_budget_s=1e-9)
     out = m.command(Pose(0.0, 0.1, 0.0), straight(), (0.8, 0.0))
     assert out.source == "fallback:over_budget" and m.fallbacks["over_budget"] == 1
+
+
+def test_a_solve_found_late_is_used_and_counted_not_replaced():
+    # the step held up before the solve (another thread held the interpreter): the QP is
+    # still solved within OSQP's own time limit, so its command goes out, counted as late
+    budget_s = 0.005
+    m = MpcController(LIMITS, time_budget_s=budget_s)
+    on_time = MpcController(LIMITS, time_budget_s=1.0)
+    m.set_solve_hook(lambda: time.sleep(2 * budget_s))
+    out = m.command(Pose(0.0, 0.1, 0.0), straight(), (0.8, 0.0))
+    expected = on_time.command(Pose(0.0, 0.1, 0.0), straight(), (0.8, 0.0))
+    assert out.source == "mpc" and m.late_solves == 1 and sum(m.fallbacks.values()) == 0
+    assert out.solve_ms > 1e3 * budget_s
+    assert (out.speed, out.spin) == pytest.approx((expected.speed, expected.spin), abs=1e-3)
 
 
 @pytest.mark.parametrize("controller", ["mpc", "linear", "pure_pursuit"])

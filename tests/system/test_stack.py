@@ -28,7 +28,7 @@ def test_default_run_reaches_every_goal_without_collision(capsys):
     assert summary["goals"] == 4 and summary["reached"] == 4
     assert summary["collisions"] == 0
     assert summary["node_failures"] == {}
-    # the robot drives close to the profile: time to each goal vs. its time-optimal traversal
+    # close to the best possible: time to each goal vs. the time-optimal way with the world known
     assert summary["optimal_time_ratio"] is not None and summary["optimal_time_ratio"] <= 1.25
     for key in ("sim_time_s", "wall_time_s", "real_time_factor", "max_lateral_error_m",
                 "replans", "fallbacks", "outputs"):

@@ -1,0 +1,37 @@
+"""The time a goal would take with the whole world known: the yardstick of
+``optimal_time_ratio``.
+
+The planner plans on the simulator's true occupancy at the moment the goal became current
+(inflated as the mappers inflate, nothing unknown) from the robot's true pose then, and the
+speed profiler's time-optimal schedule drives that path. A run's time against this counts
+every detour, wait and replan, which the time-optimal traversal of the last plan alone
+cannot (a robot that explores a dead end first could score below 1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from optctl.app.registry import Config, footprint_policy
+from optctl.control.speed_plan import Limits, plan
+from optctl.core.messages import CSpaceGrid, PoseGoal
+from perception.inflation import CostModel, inflate
+from planning.planner import GridPlanner
+
+
+def optimal_time_s(world, config: Config, goal: PoseGoal,
+                   start: tuple[float, float, float], at_s: float) -> float | None:
+    """Time-optimal seconds from ``start`` to ``goal`` on ``world`` as it is at ``at_s``;
+    None when even the true world has no path (an unreachable goal)."""
+    grid_params = config.lidar_mapper.grid
+    truth = world.occupancy(grid_params.resolution_m, t=at_s)
+    occupied = truth.cells == 100
+    model = CostModel(grid_params.resolution_m, config.robot.inscribed_radius_m,
+                      grid_params.inflation_m, grid_params.cost_scaling_per_m)
+    cspace = CSpaceGrid(at_s, truth.resolution_m, truth.origin_x, truth.origin_y,
+                        inflate(occupied, np.ones_like(occupied), model))
+    planner = GridPlanner(config.planner, config.robot, footprint_policy(config))
+    result = planner.plan(cspace, start, goal.alternatives)
+    if result.state != "ok" or not result.segments:
+        return None
+    return plan(list(result.segments), Limits.from_robot(config.robot)).time_s()
