@@ -183,10 +183,12 @@ def main(argv=None) -> dict:
                         help="worlds per generated family (default 3: 20 scenarios)")
     args = parser.parse_args(argv)
     config = Config()
-    chosen = [s for s in scenarios(args.seeds) if not args.only or s.name.startswith(args.only)]
+    # each scenario keeps its seed (its place in the whole suite) when --only picks it out
+    chosen = [(k, s) for k, s in enumerate(scenarios(args.seeds))
+              if not args.only or s.name.startswith(args.only)]
     rows = []
     started = time.perf_counter()
-    for k, s in enumerate(chosen):
+    for k, s in chosen:
         row = run_one(s, config, seed=k)
         rows.append(row)
         print(f"{s.name:16s} reached {row['reached']}/{row['goals']}  collisions "
