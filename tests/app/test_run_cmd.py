@@ -46,6 +46,19 @@ def test_duration_too_short_is_status_3_timeout(capsys):
     assert "time limit" in summary["reason"]
 
 
+def test_a_realtime_run_reports_each_nodes_timing_and_the_late_mpc_solves(capsys):
+    assert main(["run", "--world", "corridor", "--duration", "3", "--realtime", "--json",
+                 "--quiet"]) == 3
+    summary = _summary(capsys)
+    steering = summary["timing"]["steering"]
+    assert steering["nominal_ms"] == 20.0 and steering["steps"] >= 100
+    assert steering["period_p50_ms"] == pytest.approx(20.0, abs=2.0)
+    assert isinstance(summary["mpc_late_solves"], int)
+    # simulated time has no wall-clock figures
+    assert main(["run", "--world", "corridor", "--duration", "2", "--json", "--quiet"]) == 3
+    assert not {"timing", "mpc_late_solves"} & set(_summary(capsys))
+
+
 FIELD = """\
 name: field
 bounds: [-2.0, -2.0, 300.0, 4.0]
