@@ -29,9 +29,9 @@ from robot_io.drivers import simulate
 from robot_io.sim.world import load_world
 from robot_io.transport import ZenohBridge
 
-#: the split of ``run --distributed``: simulator + estimation + control stay with the
-#: parent; mapping + planning go to a child process
-CHILD_NODES = ("lidar_mapper", "sonar_mapper", "planner")
+#: the split of ``run --distributed``: simulator (camera included) + estimation + control
+#: stay with the parent; mapping + planning go to a child process
+CHILD_NODES = ("lidar_mapper", "sonar_mapper", "vision_mapper", "planner")
 
 
 def bridge_topics(nodes: Sequence[Node], observed: Sequence[str] = ()
@@ -71,8 +71,8 @@ def run_distributed(config: Config, world, goals, start, options) -> dict:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     epoch = time.time()
-    local_names = tuple(n for n in STACK_NODES if n not in CHILD_NODES and n != "vision_mapper")
-    local = replace(options, realtime=True, distributed=False, vision=False, epoch_s=epoch)
+    local_names = tuple(n for n in STACK_NODES if n not in CHILD_NODES)
+    local = replace(options, realtime=True, distributed=False, epoch_s=epoch)
     stack = build_stack(config, world, goals, start, local, node_names=local_names)
     executor = stack.executor
     # the run monitor reads the child's planner status (plans, state, gave_up) too
@@ -112,7 +112,9 @@ def run_distributed(config: Config, world, goals, start, options) -> dict:
     summary["processes"] = 2
     summary["zenoh_endpoint"] = endpoint
     summary["zenoh_messages"] = {"sent": sum(bridge.sent.values()),
-                                 "received": sum(bridge.received.values())}
+                                 "received": sum(bridge.received.values()),
+                                 "sent_by_topic": dict(sorted(bridge.sent.items())),
+                                 "received_by_topic": dict(sorted(bridge.received.items()))}
     return summary
 
 

@@ -94,7 +94,8 @@ def build_stack(config: Config, world, goals: Sequence, start, options: StackOpt
     stack = Stack(executor, simulation, monitor, {})
     for node in drivers:
         executor.add(node)
-    if simulation is not None and options.vision and "vision_mapper" in node_names:
+    # the camera runs wherever the simulator does (its mapper may be in another process)
+    if simulation is not None and options.vision:
         camera = replace(config.camera, rate_hz=config.sim.camera_rate_hz)
         executor.add(SimCamera(camera, config.robot, world, simulation.robot,
                                seed=options.seed))

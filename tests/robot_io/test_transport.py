@@ -109,7 +109,8 @@ def test_a_topic_cannot_go_both_ways():
 
 
 def test_distributed_run_reaches_the_goal_over_zenoh(capsys):
-    """Simulator + control in this process, mapping + planning in another, on loopback."""
+    """Simulator (camera included) + control in this process, mapping + planning in another,
+    on loopback."""
     import json
 
     from optctl.app.cli import main
@@ -119,7 +120,11 @@ def test_distributed_run_reaches_the_goal_over_zenoh(capsys):
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["processes"] == 2
     assert summary["reached"] == 1 and summary["collisions"] == 0
-    assert summary["zenoh_messages"]["received"] > 0
+    zenoh = summary["zenoh_messages"]
+    assert zenoh["received"] > 0
+    # the whole stack: the camera runs here, its mapper there, and its maps come back
+    assert zenoh["sent_by_topic"]["camera/image"] > 0
+    assert zenoh["received_by_topic"]["cspace/vision"] > 0
     # the monitor (this process) sees the child's planner status: plans and state
     assert summary["plans"] > 0 and summary["planner_state"] == "ok"
     assert summary["result"] == "reached"
