@@ -25,6 +25,7 @@ import numpy as np
 
 from optctl.core.errors import FormatError, UserError
 from optctl.core.messages import CSpaceGrid, Goal
+from robot_io.formats.map_server import is_map_yaml, read_map_yaml
 from robot_io.formats.movingai import read_map
 from robot_io.sim import raycast as rc
 from robot_io.sim.scene import (
@@ -140,6 +141,17 @@ class World:
         kwargs.setdefault("name", Path(path).stem)
         return cls(grid=(image < occupied_below)[::-1], grid_resolution_m=resolution_m,
                    **kwargs)
+
+    @classmethod
+    def from_map_server(cls, path: str | Path, unknown_solid: bool = True, **kwargs) -> World:
+        """A grid world from a ROS map_server YAML map: its occupied cells are solid, and so
+        by default are its unknown ones (space nobody has seen; ``unknown_solid=False``
+        makes them free)."""
+        m = read_map_yaml(path)
+        solid = (m.cells == 100) | ((m.cells < 0) if unknown_solid else False)
+        kwargs.setdefault("name", Path(path).stem)
+        return cls(grid=solid, grid_resolution_m=m.resolution_m,
+                   grid_origin=(m.origin_x, m.origin_y), **kwargs)
 
     @classmethod
     def from_scene(cls, scene: Scene, base_dir: str | Path = ".") -> World:
@@ -312,7 +324,8 @@ def builtin_worlds() -> list[str]:
 
 
 def load_world(source: str | Path | None = None, resolution_m: float | None = None) -> World:
-    """A world from a file (``.yaml``/``.yml`` scene, ``.map``, ``.png``/``.pgm``/image)
+    """A world from a file (``.yaml``/``.yml`` scene or ROS map_server map, ``.map``,
+    ``.png``/``.pgm``/image)
     or a shipped world's name; None gives the default IGVC-like course. ``resolution_m``
     (``--resolution``) is for a ``.map`` or an image only: a scene sets its own."""
     if resolution_m is not None and not (resolution_m > 0 and math.isfinite(resolution_m)):
@@ -329,7 +342,9 @@ def load_world(source: str | Path | None = None, resolution_m: float | None = No
     if path.suffix.lower() in (".yaml", ".yml"):
         if resolution_m is not None:
             raise UserError(f"--resolution {resolution_m:g} is for a .map or image world; "
-                            f"the scene {source} sets its own (drop --resolution)")
+                            f"the {source} YAML sets its own (drop --resolution)")
+        if is_map_yaml(path):
+            return World.from_map_server(path)
         return World.from_scene(read_scene(path), base_dir=path.parent)
     if not path.exists():
         known = ", ".join(builtin_worlds())

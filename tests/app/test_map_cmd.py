@@ -6,10 +6,13 @@ import argparse
 import json
 
 import cv2
+import numpy as np
 import pytest
 
 from optctl.app.commands import map_cmd
 from optctl.core.errors import FormatError
+from robot_io.formats.map_server import read_map_yaml
+from robot_io.sim.world import load_world
 
 
 def run_map(argv, capsys):
@@ -62,3 +65,20 @@ def test_broken_logs(tmp_path, capsys):
     map_cmd.add_arguments(parser)
     with pytest.raises(FormatError, match="no laser scans"):
         map_cmd.main(parser.parse_args([str(empty)]))
+
+
+def test_a_map_saved_for_map_server_loads_back_as_the_same_map_and_as_a_world(
+        shared_data, tmp_path, capsys):
+    log = shared_data / "carmen" / "aces-corrected.log.gz"
+    png = run_map([str(log), "--out", str(tmp_path / "aces.png"), "--json"], capsys)
+    figures = run_map([str(log), "--out", str(tmp_path / "aces.yaml"), "--json"], capsys)
+    assert figures["map_image"].endswith("aces.pgm") and figures["map_size"] == png["png_size"]
+    saved = read_map_yaml(figures["map_yaml"])
+    picture = cv2.imread(png["png"], cv2.IMREAD_GRAYSCALE)[::-1]  # the PNG, +y up
+    # the same cells: occupied black, free white, unknown grey in the picture
+    np.testing.assert_array_equal(saved.cells == 100, picture == 0)
+    np.testing.assert_array_equal(saved.cells == 0, picture == 255)
+    world = load_world(figures["map_yaml"])  # a building to drive in: unknown is solid
+    truth = world.occupancy(saved.resolution_m)
+    assert truth.cells.shape == saved.cells.shape
+    np.testing.assert_array_equal(truth.cells == 0, saved.cells == 0)

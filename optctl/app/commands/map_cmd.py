@@ -29,6 +29,7 @@ from perception.lidar_mapper import LidarMapper, LidarMapperParams
 from robot_io.drivers import laser_log_format
 from robot_io.formats import urg
 from robot_io.formats.carmen import CarmenLog
+from robot_io.formats.map_server import write_map_yaml
 
 HOLD_OUT_EVERY = 10
 #: offline survey maps: a return outweighs ~28 free passes, so people walking through a
@@ -79,7 +80,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--format", choices=("auto", *FORMATS), default="auto",
                         help="log format (default: from the extension, .dat = urg04lx, "
                              ".log/.gz/.gfs/.clf/.carmen = carmen)")
-    parser.add_argument("--out", help="PNG to write (default: LOG's name + .map.png here)")
+    parser.add_argument("--out", help="PNG picture, or a ROS map_server map: FILE.yaml and "
+                        "FILE.pgm beside it (default: LOG's name + .map.png here)")
     parser.add_argument("--resolution", type=float, default=0.05, help="metres per cell")
     parser.add_argument("--max-range", type=float, default=None,
                         help="ranges above this are no return (default: detect the log's "
@@ -141,22 +143,44 @@ def write_png(mapper, path: str) -> tuple[int, int]:
     image = np.full(grid.shape, 128, dtype=np.uint8)
     image[grid.logodds < grid.model.free_below] = 255
     image[grid.occupied()] = 0
-    image = image[::-1]
-    seen = np.nonzero(image != 128)
-    if len(seen[0]):
-        r0, r1 = seen[0].min(), seen[0].max() + 1
-        c0, c1 = seen[1].min(), seen[1].max() + 1
-        image = image[max(0, r0 - 10):r1 + 10, max(0, c0 - 10):c1 + 10]
+    rows, cols = seen_window(mapper)
+    image = image[rows, cols][::-1]
     if not cv2.imwrite(path, image):
         raise UserError(f"cannot write {path}")
     return image.shape[1], image.shape[0]
 
 
+def seen_window(mapper, margin: int = 10) -> tuple[slice, slice]:
+    """Rows and columns of the grid around what was seen (free or occupied), ``margin``
+    cells wider; the whole grid if nothing was."""
+    seen = np.nonzero(mapper.grid.known())
+    if not len(seen[0]):
+        return slice(None), slice(None)
+    return (slice(max(0, seen[0].min() - margin), seen[0].max() + 1 + margin),
+            slice(max(0, seen[1].min() - margin), seen[1].max() + 1 + margin))
+
+
+def write_map_server(mapper, path: str) -> tuple[int, int]:
+    """The map as map_server loads it (occupied, free, unknown), cropped to what was seen;
+    returns the image's size."""
+    grid = mapper.grid
+    cells = np.full(grid.shape, -1, dtype=np.int8)
+    cells[grid.logodds < grid.model.free_below] = 0
+    cells[grid.occupied()] = 100
+    rows, cols = seen_window(mapper)
+    cells = cells[rows, cols]
+    res = grid.resolution_m
+    write_map_yaml(path, cells, res, grid.origin_x + (cols.start or 0) * res,
+                   grid.origin_y + (rows.start or 0) * res)
+    return cells.shape[1], cells.shape[0]
+
+
 def main(args) -> int:
     if not args.resolution > 0:
         raise UserError(f"--resolution must be > 0, got {args.resolution}")
-    out = str(output_file(args.out, "--out")) if args.out else \
+    out = str(output_file(args.out, "--out", (".png", ".yaml"))) if args.out else \
         f"{Path(args.log).name.split('.')[0]}.map.png"
+    map_server = out.lower().endswith(".yaml")
     log_format = laser_log_format(args.log, getattr(args, "format", None) or "auto",
                                   setting="--format")
     reader = FORMATS[log_format]
@@ -171,7 +195,7 @@ def main(args) -> int:
     start = time.perf_counter()
     mapper.cspace.full_refresh()
     inflate_ms = (time.perf_counter() - start) * 1e3
-    width, height = write_png(mapper, out)
+    width, height = (write_map_server if map_server else write_png)(mapper, out)
     for problem in problems:
         print(f"warning: {problem}")
     figures = {
@@ -190,8 +214,9 @@ def main(args) -> int:
         "grid_cells": list(mapper.grid.shape),
         "bad_beams": mapper.bad_beams,
         "problems": problems,
-        "png": out,
-        "png_size": [width, height],
+        **({"map_yaml": out, "map_image": str(Path(out).with_suffix(".pgm")),
+            "map_size": [width, height]} if map_server
+           else {"png": out, "png_size": [width, height]}),
     }
     emit(figures, args.json)
     return 0
