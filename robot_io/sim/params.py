@@ -65,6 +65,8 @@ class SimParams:
                                       "the costliest part of a simulated run)")
     wheel_slip_noise: float = param(0.005, lo=0.0, hi=1.0,
                                     doc="relative noise of true wheel speed")
+    map_unknown_solid: bool = param(True, doc="a ROS map world's unknown cells are solid "
+                                              "(space nobody has seen); false: free")
     lidar: SimLidarParams = param(default_factory=SimLidarParams)
     sonar: SimSonarParams = param(default_factory=SimSonarParams)
     gps: SimGpsParams = param(default_factory=SimGpsParams)

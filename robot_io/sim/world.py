@@ -323,11 +323,13 @@ def builtin_worlds() -> list[str]:
     return sorted(p.stem for p in WORLDS_DIR.glob("*.yaml"))
 
 
-def load_world(source: str | Path | None = None, resolution_m: float | None = None) -> World:
+def load_world(source: str | Path | None = None, resolution_m: float | None = None,
+               map_unknown_solid: bool = True) -> World:
     """A world from a file (``.yaml``/``.yml`` scene or ROS map_server map, ``.map``,
     ``.png``/``.pgm``/image)
     or a shipped world's name; None gives the default IGVC-like course. ``resolution_m``
-    (``--resolution``) is for a ``.map`` or an image only: a scene sets its own."""
+    (``--resolution``) is for a ``.map`` or an image only: a scene sets its own;
+    ``map_unknown_solid``: a map_server map's unknown cells are solid (else free)."""
     if resolution_m is not None and not (resolution_m > 0 and math.isfinite(resolution_m)):
         raise UserError(f"--resolution must be a finite number of metres per cell > 0, "
                         f"got {resolution_m}")
@@ -344,7 +346,7 @@ def load_world(source: str | Path | None = None, resolution_m: float | None = No
             raise UserError(f"--resolution {resolution_m:g} is for a .map or image world; "
                             f"the {source} YAML sets its own (drop --resolution)")
         if is_map_yaml(path):
-            return World.from_map_server(path)
+            return World.from_map_server(path, unknown_solid=map_unknown_solid)
         return World.from_scene(read_scene(path), base_dir=path.parent)
     if not path.exists():
         known = ", ".join(builtin_worlds())

@@ -80,3 +80,7 @@ def test_a_map_is_a_world_whose_unknown_is_solid(tmp_path):
         return int(truth.cells[r[0], c[0]])
     assert at(0, 1) == 100 and at(1, 1) == 0 and at(2, 1) == 100  # occupied, free, unknown
     assert at(0, 0) == 0 and at(1, 0) == 100 and at(2, 0) == 100 and at(3, 0) == 100
+    # sim.map_unknown_solid: false, for a map whose unknown is open ground
+    open_ground = load_world(map_files(tmp_path), map_unknown_solid=False).occupancy(0.05)
+    c, r = open_ground.world_to_cell(np.array([-1.0 + 2.5 * 0.05]), np.array([-2.0 + 0.075]))
+    assert open_ground.cells[r[0], c[0]] == 0  # the unknown cell (2, 1) is free now

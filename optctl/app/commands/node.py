@@ -46,7 +46,7 @@ def main(args) -> int:
     config = load_config(args.config)
     world = None
     if "sim" in args.names:
-        world = load_world(args.world, args.resolution)
+        world = load_world(args.world, args.resolution, config.sim.map_unknown_solid)
     figures = run_nodes(config, args.names, listen=_endpoints(args.listen),
                         connect=_endpoints(args.connect), epoch_s=args.epoch,
                         duration_s=args.duration, world=world, seed=args.seed)

@@ -144,7 +144,7 @@ def main(args) -> int:
     if args.duration <= 0 or not math.isfinite(args.duration):
         raise UserError(f"--duration must be > 0 s, got {args.duration}")
     config = load_config(args.config)
-    world = load_world(args.world, args.resolution)
+    world = load_world(args.world, args.resolution, config.sim.map_unknown_solid)
     start, goals = mission_from_args(args, world)
     options = StackOptions(seed=args.seed, duration_s=args.duration, realtime=args.realtime,
                            record=args.record, record_topics=tuple(args.topics),
