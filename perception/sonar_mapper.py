@@ -80,8 +80,8 @@ class SonarMapper:
         # per sonar: the view its pings last counted from (x, y, yaw, range) and how often
         self._views: list[tuple[float, float, float, float] | None] = [None] * len(self.mounts)
         self._view_counts = [0] * len(self.mounts)
-        # per sonar: its view's arc cells (rows, cols), their log-odds after its last
-        # counted ping, and the grid origin the cells refer to
+        # per sonar: its view's arc cells (rows, cols), their log-odds after the view's
+        # last counted ping, and the grid origin the cells refer to
         self._held: list[tuple | None] = [None] * len(self.mounts)
         # load the kernels now (numba's cache), not at the first ping on the move
         none = np.zeros(0)
@@ -180,7 +180,9 @@ class SonarMapper:
             ends = np.concatenate(([0], np.cumsum(arcs)))
             g = self.grid
             for k, i in enumerate(sonars):
-                if not repeated[k]:  # the arc as this counted ping left it, for _hold
+                # the arc as the view's last counted ping left it, all _hold needs (a
+                # moving robot's views rarely get that far: no copy per ping)
+                if counts[k] == self.params.pings_per_view:
                     arc = slice(ends[k], ends[k + 1])
                     self._held[i] = (rows[arc], cols[arc], g.logodds[rows[arc], cols[arc]],
                                      g.origin_x, g.origin_y)
