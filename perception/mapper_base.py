@@ -72,14 +72,19 @@ class PoseBuffer:
         return None
 
 
+def cost_model(grid: GridParams, robot: RobotProfile) -> CostModel:
+    """How a mapper's occupancy becomes C-space costs: lethal within the robot's inscribed
+    radius, the grid's fall-off beyond."""
+    return CostModel(grid.resolution_m, robot.inscribed_radius_m, grid.inflation_m,
+                     grid.cost_scaling_per_m)
+
+
 def build_grid(grid: GridParams, model: LogOddsModel, robot: RobotProfile,
                center: tuple[float, float] = (0.0, 0.0)):
     """A log-odds grid and its incremental C-space for one mapper."""
     occupancy = LogOddsGrid(grid.resolution_m, center[0], center[1], grid.initial_size_m,
                             model)
-    costs = CostModel(grid.resolution_m, robot.inscribed_radius_m, grid.inflation_m,
-                      grid.cost_scaling_per_m)
-    return occupancy, IncrementalCSpace(occupancy, costs)
+    return occupancy, IncrementalCSpace(occupancy, cost_model(grid, robot))
 
 
 class GridMapperNode(Node):

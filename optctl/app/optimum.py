@@ -15,7 +15,8 @@ import numpy as np
 from optctl.app.registry import Config, footprint_policy
 from optctl.control.speed_plan import Limits, plan
 from optctl.core.messages import CSpaceGrid, PoseGoal
-from perception.inflation import CostModel, inflate
+from perception.inflation import inflate
+from perception.mapper_base import cost_model
 from planning.planner import GridPlanner
 
 
@@ -26,10 +27,9 @@ def optimal_time_s(world, config: Config, goal: PoseGoal,
     grid_params = config.lidar_mapper.grid
     truth = world.occupancy(grid_params.resolution_m, t=at_s)
     occupied = truth.cells == 100
-    model = CostModel(grid_params.resolution_m, config.robot.inscribed_radius_m,
-                      grid_params.inflation_m, grid_params.cost_scaling_per_m)
     cspace = CSpaceGrid(at_s, truth.resolution_m, truth.origin_x, truth.origin_y,
-                        inflate(occupied, np.ones_like(occupied), model))
+                        inflate(occupied, np.ones_like(occupied),
+                                cost_model(grid_params, config.robot)))
     planner = GridPlanner(config.planner, config.robot, footprint_policy(config))
     result = planner.plan(cspace, start, goal.alternatives)
     if result.state != "ok" or not result.segments:

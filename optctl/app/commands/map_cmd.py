@@ -136,42 +136,40 @@ def endpoint_hit_ratio(mapper, scans: list) -> tuple[float, int]:
     return (hits / total if total else float("nan")), total
 
 
+def seen_cells(mapper, margin: int = 10) -> tuple[np.ndarray, float, float]:
+    """The map as int8 cells (100 occupied, 0 free, -1 unknown; row 0 the bottom) cropped
+    to what was seen, ``margin`` cells wider (all of it if nothing was), and the crop's
+    origin (x, y) in metres."""
+    grid = mapper.grid
+    cells = np.full(grid.shape, -1, dtype=np.int8)
+    cells[grid.logodds < grid.model.free_below] = 0
+    cells[grid.occupied()] = 100
+    seen = np.nonzero(cells >= 0)
+    r0 = c0 = 0
+    if len(seen[0]):
+        r0, c0 = max(0, seen[0].min() - margin), max(0, seen[1].min() - margin)
+        cells = cells[r0:seen[0].max() + 1 + margin, c0:seen[1].max() + 1 + margin]
+    res = grid.resolution_m
+    return cells, grid.origin_x + c0 * res, grid.origin_y + r0 * res
+
+
 def write_png(mapper, path: str) -> tuple[int, int]:
     """The occupancy picture as the reference maps draw it (occupied black, free white,
     unknown grey) cropped to what was seen, +y up; returns its size."""
-    grid = mapper.grid
-    image = np.full(grid.shape, 128, dtype=np.uint8)
-    image[grid.logodds < grid.model.free_below] = 255
-    image[grid.occupied()] = 0
-    rows, cols = seen_window(mapper)
-    image = image[rows, cols][::-1]
-    if not cv2.imwrite(path, image):
+    cells, _, _ = seen_cells(mapper)
+    image = np.full(cells.shape, 128, dtype=np.uint8)
+    image[cells == 0] = 255
+    image[cells == 100] = 0
+    if not cv2.imwrite(path, image[::-1]):
         raise UserError(f"cannot write {path}")
     return image.shape[1], image.shape[0]
-
-
-def seen_window(mapper, margin: int = 10) -> tuple[slice, slice]:
-    """Rows and columns of the grid around what was seen (free or occupied), ``margin``
-    cells wider; the whole grid if nothing was."""
-    seen = np.nonzero(mapper.grid.known())
-    if not len(seen[0]):
-        return slice(None), slice(None)
-    return (slice(max(0, seen[0].min() - margin), seen[0].max() + 1 + margin),
-            slice(max(0, seen[1].min() - margin), seen[1].max() + 1 + margin))
 
 
 def write_map_server(mapper, path: str) -> tuple[int, int]:
     """The map as map_server loads it (occupied, free, unknown), cropped to what was seen;
     returns the image's size."""
-    grid = mapper.grid
-    cells = np.full(grid.shape, -1, dtype=np.int8)
-    cells[grid.logodds < grid.model.free_below] = 0
-    cells[grid.occupied()] = 100
-    rows, cols = seen_window(mapper)
-    cells = cells[rows, cols]
-    res = grid.resolution_m
-    write_map_yaml(path, cells, res, grid.origin_x + (cols.start or 0) * res,
-                   grid.origin_y + (rows.start or 0) * res)
+    cells, origin_x, origin_y = seen_cells(mapper)
+    write_map_yaml(path, cells, mapper.grid.resolution_m, origin_x, origin_y)
     return cells.shape[1], cells.shape[0]
 
 
