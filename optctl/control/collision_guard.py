@@ -30,11 +30,17 @@ off by); the policy's escape rule lets a robot inside its padding already move o
 get closer, and one whose bare body the map shows touching (pushed, or the map moved) take
 a command that gets it clear and keeps it clear; such a way out is rolled out with the
 command held ``escape_s``.
+
+On an overloaded computer the commands come late: a command then drives the base until the
+next one, and the pose it is judged from is already old. The rollout holds a command for
+the longest gap between commands of the last ``LATENCY_WINDOW_S`` plus the pose's age, if
+that exceeds ``hold_s``; on time (50 Hz steering, a fresh pose) it is ``hold_s``.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -61,8 +67,9 @@ from planning.footprint import FootprintPolicy
 @dataclass(frozen=True)
 class CollisionGuardParams:
     hold_s: float = param(0.1, lo=0.0, hi=5.0,
-                          doc="each command is rolled out held this long, then braking to "
-                              "rest, against the maps")
+                          doc="each command is rolled out held at least this long, then "
+                              "braking to rest, against the maps (longer when commands "
+                              "come late or the pose is old: see the module doc)")
     wheel_accel_mps2: float | None = param(None, lo=0.0, hi=100.0, open_lo=True,
                                            doc="each wheel's acceleration limit; None: "
                                                "max(accel, decel) + max_spin_accel * track "
@@ -97,6 +104,11 @@ POSE_SPACING_M = 0.05
 ARC_SPACING_M = 0.05
 #: a wheel this slow has (with its lag) less than a millimetre left to travel
 REST_MPS = 0.01
+#: how far back the gaps between commands are remembered
+LATENCY_WINDOW_S = 2.0
+#: a gap longer than this is a pause of the command stream, not latency (the base's
+#: watchdog stops it; see ``robot_io.sim.robot.DEADMAN_S``)
+MAX_COMMAND_GAP_S = 0.5
 #: the robot's own kinematics (:mod:`optctl.core.kinematics`), compiled for the rollout
 _arc_step = nb.njit(cache=True)(arc_step)
 _body_velocity = nb.njit(cache=True)(body_velocity)
@@ -240,6 +252,11 @@ class CollisionGuard(Node):
         self._state = ""
         #: the last command in, and what was sent for it (re-judged on each new reading)
         self._last: tuple[VelocityCommand, VelocityCommand] | None = None
+        #: (arrival, gap since the previous command) of the last ``LATENCY_WINDOW_S``
+        self._gaps: deque[tuple[float, float]] = deque()
+        self._last_command_s: float | None = None
+        #: how long the command being judged is rolled out held (see ``note_command``)
+        self.hold_s = params.hold_s
 
     def sweep(self, grid: CSpaceGrid | None, pose, command: tuple[float, float],
               hold_s: float | None = None) -> np.ndarray:
@@ -250,8 +267,21 @@ class CollisionGuard(Node):
         spacing = POSE_SPACING_M if grid is None else min(POSE_SPACING_M,
                                                           grid.resolution_m / 2)
         return self.base.sweep((pose.x, pose.y, pose.psi), speed, spin, command,
-                               p.hold_s if hold_s is None else hold_s, p.max_rollout_s,
+                               self.hold_s if hold_s is None else hold_s, p.max_rollout_s,
                                spacing, self.policy.circumscribed_radius_m)
+
+    def note_command(self, now: float, pose) -> None:
+        """Remember the gap since the previous command and set ``hold_s`` for this one."""
+        if self._last_command_s is not None:
+            gap = now - self._last_command_s
+            if 0.0 < gap <= MAX_COMMAND_GAP_S:
+                self._gaps.append((now, gap))
+        self._last_command_s = now
+        while self._gaps and now - self._gaps[0][0] > LATENCY_WINDOW_S:
+            self._gaps.popleft()
+        gap = max((g for _, g in self._gaps), default=0.0)
+        age = now - pose.stamp if pose is not None and math.isfinite(pose.stamp) else 0.0
+        self.hold_s = max(self.params.hold_s, gap + min(max(age, 0.0), MAX_COMMAND_GAP_S))
 
     def first_hit(self, grid: CSpaceGrid | None, pose, command: tuple[float, float],
                   points: np.ndarray | None = None) -> float:
@@ -333,6 +363,8 @@ class CollisionGuard(Node):
             out, why = self.guard(command, pose, grid, points)
             if (out.speed, out.spin) != (sent.speed, sent.spin) and why:
                 self._send(VelocityCommand(now, out.speed, out.spin), why, command, now)
+        if commands:
+            self.note_command(now, pose)
         for command in commands:
             out, why = self.guard(command, pose, grid, points)
             self._send(out, why, command, now)

@@ -497,7 +497,7 @@ class SimCamera(Node):
         self.frames = 0
 
     def step(self, now: float) -> None:
-        s = self.model.state
+        s = self.model.state_at(now)
         frame = self.renderer.render(s.x, s.y, s.psi, now)
         self.out.publish(Image(stamp=now, data=frame, frame_id=self.frame_id))
         self.frames += 1

@@ -14,6 +14,8 @@ passes through), counts contacts and publishes ``sim/ground_truth``.
 from __future__ import annotations
 
 import math
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,6 +72,16 @@ class DiffDriveModel:
         self.state = state if state is not None else DiffDriveState()
         self.time_s = 0.0
         self.last_motion = (0.0, 0.0)  # mean (speed, spin) over the last proposed step
+        #: what brings the state up to a time before a device samples it (set by the
+        #: physics node; None: the state is what the last step left)
+        self.catch_up: Callable[[float], None] | None = None
+
+    def state_at(self, now: float) -> DiffDriveState:
+        """The true state for a device sampling at ``now``: a device is never handed a
+        state older than the physics rate, whichever thread the scheduler ran last."""
+        if self.catch_up is not None:
+            self.catch_up(now)
+        return self.state
 
     def reset(self, x: float, y: float, psi: float) -> DiffDriveState:
         """Put the robot at rest at (x, y, psi); wheel travel restarts from zero."""
@@ -147,6 +159,10 @@ class SimRobot(Node):
         self.rejected: dict[str, int] = {"non_finite_cmd": 0, "time_backwards": 0}
         self._last_now: float | None = None
         self._command = (0.0, 0.0, -math.inf)  # speed, spin, stamp
+        self.period_s = 1.0 / params.physics_rate_hz
+        self._lock = threading.Lock()
+        self._sampled_ahead = False  # a device advanced the physics past the last step
+        model.catch_up = self.catch_up
 
     def _read_command(self, now: float) -> tuple[float, float]:
         for cmd in self.cmd.take():
@@ -162,20 +178,34 @@ class SimRobot(Node):
         return speed, spin
 
     def step(self, now: float) -> None:
-        if self._last_now is None:
-            dt = 0.0
-        elif now < self._last_now:
-            self.rejected["time_backwards"] += 1
-            return
-        else:
-            dt = now - self._last_now
+        with self._lock:
+            if self._last_now is not None and now < self._last_now:
+                if not self._sampled_ahead:
+                    self.rejected["time_backwards"] += 1
+                    return
+                now = self._last_now  # a device's sample already took the physics here
+            else:
+                self._physics(now)
+            self._sampled_ahead = False
+            s = self.model.state
+            self.truth.publish(GroundTruth(stamp=now, x=s.x, y=s.y, psi=s.psi, speed=s.speed,
+                                           spin=s.spin, collided=self.in_contact))
+
+    def catch_up(self, now: float) -> None:
+        """Advance to ``now`` if the last step is more than a physics period old: on the
+        wall clock this thread may be late (an overloaded computer), and a device must not
+        stamp a stale pose with the present time (a real robot's physics is never late)."""
+        with self._lock:
+            if self._last_now is not None and now - self._last_now > self.period_s + 1e-9:
+                self._physics(now)
+                self._sampled_ahead = True
+
+    def _physics(self, now: float) -> None:
+        dt = 0.0 if self._last_now is None else now - self._last_now
         self._last_now = now
         speed_cmd, spin_cmd = self._read_command(now)
         if dt > 0:
             self._advance(now, dt, speed_cmd, spin_cmd)
-        s = self.model.state
-        self.truth.publish(GroundTruth(stamp=now, x=s.x, y=s.y, psi=s.psi, speed=s.speed,
-                                       spin=s.spin, collided=self.in_contact))
 
     def _advance(self, now: float, dt: float, speed_cmd: float, spin_cmd: float) -> None:
         model = self.model

@@ -55,7 +55,7 @@ class SimLidar(Node):
 
     def measure(self, now: float) -> np.ndarray:
         """One scan's noisy ranges (float32) at the robot's current true pose."""
-        s = self.model.state
+        s = self.model.state_at(now)
         lx, ly, yaw = sensor_pose(s.x, s.y, s.psi, self.mount)
         p = self.params
         ranges = self.world.raycast(lx, ly, self.local_angles + yaw, p.range_max_m, now)
@@ -94,7 +94,7 @@ class SimSonar(Node):
         self.out = self.advertise(topic, SonarPings)
 
     def measure(self, now: float) -> np.ndarray:
-        s = self.model.state
+        s = self.model.state_at(now)
         p = self.params
         out = np.full(len(self.mounts), p.range_max_m)
         for i, mount in enumerate(self.mounts):
@@ -137,8 +137,8 @@ class SimGps(Node):
         self._last: float | None = None
         self.out = self.advertise(topic, GpsFix)
 
-    def true_position(self) -> tuple[float, float]:
-        s = self.model.state
+    def true_position(self, now: float) -> tuple[float, float]:
+        s = self.model.state_at(now)
         x, y, _ = sensor_pose(s.x, s.y, s.psi, self.mount)
         return x, y
 
@@ -157,7 +157,7 @@ class SimGps(Node):
             self.dropouts += 1
             self.outage_until = now + p.dropout_duration_s
             return
-        x, y = self.true_position()
+        x, y = self.true_position(now)
         lat, lon, alt = enu_to_geodetic(x + self.bias[0] + noise[0], y + self.bias[1] + noise[1],
                                         *self.datum)
         self.out.publish(GpsFix(stamp=now, latitude_deg=float(lat), longitude_deg=float(lon),
@@ -189,7 +189,7 @@ class SimOdometry(Node):
 
     def step(self, now: float) -> None:
         p = self.params
-        s = self.model.state
+        s = self.model.state_at(now)
         n = self.rng.standard_normal(5)
         d_left = s.left_distance_m - self._true[0]
         d_right = s.right_distance_m - self._true[1]

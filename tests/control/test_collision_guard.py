@@ -233,3 +233,28 @@ def test_sonar_echoes_become_arcs_across_the_beam_only_within_reach():
     assert np.allclose(np.hypot(*points.T), 0.5)
     bearings = np.arctan2(points[:, 1], points[:, 0])
     assert bearings.min() == pytest.approx(-0.2) and bearings.max() == pytest.approx(0.2)
+
+
+def test_when_commands_come_late_a_command_is_rolled_out_until_the_next_can_take_over():
+    """On an overloaded computer (CI's run: the steering loop's p99 period 63 ms, the
+    physics thread up to 94 ms late) a command drives the base until the next one arrives,
+    from a pose already old: a point the base stops short of with commands at 50 Hz is
+    too close when they come 0.25 s apart and the pose is 0.1 s old."""
+    front = max(x for x, _ in PROFILE.footprint)
+    point = np.array([[front + 0.8, 0.0]])
+    command = VelocityCommand(0.0, 1.0, 0.0)
+
+    def verdict(gap_s: float, pose_age_s: float) -> str:
+        guard = CollisionGuard(CollisionGuardParams(), PROFILE)
+        for k in range(10):
+            guard.note_command(k * gap_s, PoseEstimate(k * gap_s - pose_age_s, 0.0, 0.0, 0.0,
+                                                       speed=1.0))
+        pose = PoseEstimate(9 * gap_s - pose_age_s, 0.0, 0.0, 0.0, speed=1.0)
+        return guard.guard(command, pose, None, point)[1]
+
+    assert verdict(0.02, 0.0) == ""  # on time: held hold_s (0.1 s), then braked, it stops
+    assert verdict(0.25, 0.1) == "stop"
+    guard = CollisionGuard(CollisionGuardParams(), PROFILE)
+    guard.note_command(0.0, None)
+    guard.note_command(3.0, None)  # a pause of the stream (the base's watchdog stops it)
+    assert guard.hold_s == CollisionGuardParams().hold_s

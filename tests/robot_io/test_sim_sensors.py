@@ -205,3 +205,35 @@ circles: [{x: 2.0, y: 0.3, radius_m: 0.2}]
     reading = sonar.measure(0.0)[0]
     assert nearest <= reading < nearest + 0.01  # the cone's rays sample the barrel finely
     assert reading < 4.0 - front.x
+
+
+def test_a_device_sampling_while_the_physics_thread_is_late_gets_the_state_of_its_stamp():
+    """On the wall clock the physics thread can be descheduled (CI's run: 94 ms late); a
+    device stepping meanwhile must not stamp the pose of the last physics step with the
+    present time, which put the estimate 0.2 s behind the robot in a turn. In simulated
+    time (every step on time) nothing changes."""
+    sim = build_simulation(load_world("corridor"), Config().robot, Config().sim, seed=3,
+                           sensors=("odometry",))
+    bus = Bus()
+    for node in sim.nodes:
+        node.bind(bus)
+    odometry = []
+    bus.on("odom_raw", odometry.append)
+    for k in range(100):  # cruising at 1 m/s, physics and encoders on time
+        bus.publish("cmd_vel", VelocityCommand(k * 0.01, 1.0, 0.0))
+        sim.robot_node.step(k * 0.01)
+        if k % 2 == 0:
+            sim.odometry.step(k * 0.01)
+    on_time = sim.robot.state
+    sim.odometry.step(0.99)  # physics stepped at 0.99: the encoders see just that
+    assert sim.robot.state == on_time
+    bus.publish("cmd_vel", VelocityCommand(1.0, 1.0, 0.0))
+    sim.odometry.step(1.19)  # the physics thread is 0.2 s late
+    travelled = sim.robot.state.x - on_time.x
+    assert travelled == pytest.approx(0.2, abs=0.02)
+    assert odometry[-1].stamp == 1.19
+    assert odometry[-1].left_distance_m - odometry[-2].left_distance_m == pytest.approx(
+        travelled, abs=0.02)
+    sim.robot_node.step(1.0)  # the late step: the physics is already at 1.19
+    assert sim.robot.state.x - on_time.x == travelled
+    assert sim.robot_node.rejected["time_backwards"] == 0
