@@ -34,6 +34,11 @@ class GridParams:
                                       doc="exp fall-off of cost beyond the inscribed radius")
     growth_margin_m: float = param(10.0, lo=0.0, hi=1000.0,
                                    doc="extra room added when the grid grows")
+    max_size_m: float = param(300.0, lo=1.0, hi=100000.0,
+                              doc="the grid grows to hold the goals (so a goal beyond what "
+                                  "the robot has seen is planned to through unknown space) "
+                                  "up to this many metres a side: a goal further out is off "
+                                  "the map (memory: ~9 bytes per cell per mapper)")
     occupied_above: float = param(0.5, lo=0.0, hi=50.0, doc="log-odds of an occupied cell")
     free_below: float = param(-0.2, lo=-50.0, hi=0.0, doc="log-odds of a free cell")
     decay_interval_s: float = param(0.25, lo=0.0, hi=100.0, open_lo=True,
@@ -75,11 +80,6 @@ class LogOddsGrid:
         self.resolution_m = float(resolution_m)
         self.model = model or LogOddsModel()
         tiles = max(1, math.ceil(size_m / (resolution_m * TILE)))
-        half = tiles * TILE * resolution_m / 2
-        self.origin_x = math.floor((center_x - half) / (resolution_m * TILE)) * resolution_m \
-            * TILE
-        self.origin_y = math.floor((center_y - half) / (resolution_m * TILE)) * resolution_m \
-            * TILE
         self.logodds = np.zeros((tiles * TILE, tiles * TILE), dtype=np.float32)
         self.mark = np.zeros(self.logodds.shape, dtype=np.int32)
         self.flags = np.zeros((tiles, tiles), dtype=np.uint8)
@@ -88,6 +88,18 @@ class LogOddsGrid:
         self.extent = np.zeros(4, dtype=np.int64)
         self._stamp = 0
         self.grown = 0  # how many times the grid grew
+        self.recenter(center_x, center_y)
+
+    def recenter(self, center_x: float, center_y: float) -> bool:
+        """Put the grid's middle at (``center_x``, ``center_y``), on the tile lattice; only
+        while no cell was ever updated (True if done)."""
+        if self.extent[0] < self.extent[1]:
+            return False
+        res, tile_m = self.resolution_m, self.resolution_m * TILE
+        rows, cols = self.logodds.shape
+        self.origin_x = math.floor((center_x - cols * res / 2) / tile_m) * tile_m
+        self.origin_y = math.floor((center_y - rows * res / 2) / tile_m) * tile_m
+        return True
 
     # -- geometry ---------------------------------------------------------------------------
     @property
@@ -100,8 +112,9 @@ class LogOddsGrid:
         return (np.asarray(x) - self.origin_x) * inv, (np.asarray(y) - self.origin_y) * inv
 
     def ensure_contains(self, x_min: float, y_min: float, x_max: float, y_max: float,
-                        margin_m: float = 5.0) -> bool:
-        """Grow (by whole tiles, plus ``margin_m``) so the box lies inside; True if it grew."""
+                        margin_m: float = 5.0, max_size_m: float = math.inf) -> bool:
+        """Grow (by whole tiles, plus ``margin_m``) so the box lies inside; True if it grew.
+        Not beyond ``max_size_m`` a side: then (False) the grid is left as it is."""
         res, h, w = self.resolution_m, *self.logodds.shape
         tile_m = res * TILE
         left = max(0, math.ceil((self.origin_x - x_min + margin_m) / tile_m)) \
@@ -113,6 +126,8 @@ class LogOddsGrid:
         top = max(0, math.ceil((y_max - (self.origin_y + h * res) + margin_m) / tile_m)) \
             if y_max >= self.origin_y + h * res else 0
         if not (left or bottom or right or top):
+            return False
+        if max(h + (bottom + top) * TILE, w + (left + right) * TILE) * res > max_size_m:
             return False
         pad = ((bottom * TILE, top * TILE), (left * TILE, right * TILE))
         self.logodds = np.pad(self.logodds, pad)

@@ -38,8 +38,10 @@ class LidarMapperParams:
     log_odds_max: float = param(3.5, lo=0.0, hi=50.0)
     no_return_clear_m: float = param(8.0, lo=0.0, hi=1000.0)
     decay_per_s: float = param(0.05, lo=0.0, hi=100.0, doc="forgetting toward unknown")
-    max_range_m: float = param(40.0, lo=0.1, hi=1000.0,
-                               doc="returns further away clear only, like no-return")
+    max_range_m: float = param(20.0, lo=0.1, hi=1000.0,
+                               doc="returns further away clear only, like no-return: a "
+                                   "heading error of 1 degree puts a return 20 m out 0.35 m "
+                                   "off (about the padding), one 40 m out across a corridor")
     expected_beams: int = param(0, lo=0, hi=100000, doc="0: any beam count")
     hit_margin_m: float = param(0.1, lo=0.0, hi=10.0,
                                 doc="a return's ray clears nothing this close to its end "

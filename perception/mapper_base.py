@@ -14,7 +14,7 @@ import bisect
 import math
 from collections import deque
 
-from optctl.core.messages import CSpaceGrid, CSpaceTile, PoseEstimate
+from optctl.core.messages import CSpaceGrid, CSpaceTile, PoseEstimate, PoseGoal
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
 from perception.grid import TILE, GridParams, LogOddsGrid, LogOddsModel, tile_runs
@@ -95,12 +95,16 @@ class GridMapperNode(Node):
     reading_type: type = object
 
     def __init__(self, name: str, grid_params: GridParams, decay_per_s: float,
-                 reading_topic: str, reading_depth: int, pose_topic: str, map_topic: str):
+                 reading_topic: str, reading_depth: int, pose_topic: str, map_topic: str,
+                 goal_topic: str = "pose_goal"):
         super().__init__(name, rate_hz=None)
         self.grid_params = grid_params
         self.decay_per_s = decay_per_s
         self.readings_in = self.subscribe(reading_topic, self.reading_type, depth=reading_depth)
         self.poses_in = self.subscribe(pose_topic, PoseEstimate, depth=100)
+        self.goals_in = self.subscribe(goal_topic, PoseGoal, depth=4)
+        self.goal: PoseGoal | None = None
+        self._centered = False
         self.map_out = self.advertise(map_topic, CSpaceGrid, latched=True)
         self.updates_out = self.advertise(map_topic + "/updates", CSpaceTile)
         self.source = map_topic.rsplit("/", 1)[-1]
@@ -123,6 +127,13 @@ class GridMapperNode(Node):
             reason = self.poses.add(pose)
             if reason:
                 self.reject(reason)
+            elif not self._centered:  # the grid starts around the robot, holding the goal
+                self._centered = True
+                if self.grid.recenter(pose.x, pose.y) and self.goal is not None:
+                    self.hold_goal(self.goal)
+        for goal in self.goals_in.take():
+            self.goal = goal
+            self.hold_goal(goal)
         for reading in self.readings_in.take():
             if not math.isfinite(reading.stamp) or reading.stamp < self._last_reading:
                 self.reject("time_backwards")
@@ -146,6 +157,15 @@ class GridMapperNode(Node):
                 self.integrated += 1
         self.forget(now)
         self.publish(now)
+
+    def hold_goal(self, goal: PoseGoal) -> None:
+        """Grow the grid to hold the goal's places (within ``grid.max_size_m``), so the
+        planner can plan to a goal beyond what the robot has seen, through unknown space."""
+        p = self.grid_params
+        for place in goal.alternatives:
+            if math.isfinite(place.x) and math.isfinite(place.y):
+                self.grid.ensure_contains(place.x, place.y, place.x, place.y,
+                                          p.growth_margin_m, p.max_size_m)
 
     def forget(self, now: float) -> None:
         """Decay toward unknown in steps of ``decay_interval_s``."""

@@ -65,6 +65,14 @@ class PlannerParams:
     lattice_resolution_m: float = param(0.1, lo=0.005, hi=1.0,
                                         doc="cell of the heading lattice searched where "
                                             "the footprint must turn in a tight place")
+    blocked_patience_s: float = param(1.0, lo=0.0, hi=60.0,
+                                      doc="a map that blocks the path further ahead than "
+                                          "the robot needs to brake and clear it replans "
+                                          "only once the path has stayed blocked this long "
+                                          "(two full maps): a door that one map shows a "
+                                          "cell narrower must not send the robot round the "
+                                          "building; nearer, at once (the profiler brakes "
+                                          "for it meanwhile)")
     give_up_s: float = param(30.0, lo=0.1, hi=86400.0,
                              doc="the goal (or the start) off the map or inside an "
                                  "obstacle this long with no new goal and no path found "
@@ -433,6 +441,7 @@ class PathPlanner(Node):
         self.last_result: PlanResult | None = None
         self._behind_since: float | None = None
         self._failing_since: float | None = None  # since when no path could be planned
+        self._blocked_since: float | None = None  # since when the path has been blocked
 
     # -- inputs ---------------------------------------------------------------------------
     def _take_inputs(self) -> tuple[bool, bool]:
@@ -513,7 +522,7 @@ class PathPlanner(Node):
             else:
                 start = self._remaining_start()
                 rest = sg.remainder(self.path, *start) if start else self.path
-                if math.isfinite(self.core.first_blocked_m(grid, rest)):
+                if self._blocked(now, self.core.first_blocked_m(grid, rest)):
                     reason = "blocked"
                 elif self.state == "partial":
                     reason = "map"  # look for a full path; keep following meanwhile
@@ -532,6 +541,14 @@ class PathPlanner(Node):
             self._status(now, "no_start", "no crawler state or pose estimate yet")
             return
         result = self.core.plan(grid, start, self.goal.alternatives, prefix)
+        if (not result.has_path or result.state == "partial") and self.pose is not None:
+            # the braking distance kept straight ahead, or the desired pose itself, may sit
+            # where no way goes on (close to what blocked the path): brake harder, from the
+            # robot's own pose, if a way goes on from there
+            here = (self.pose.x, self.pose.y, self.pose.psi)
+            direct = self.core.plan(grid, here, self.goal.alternatives, ())
+            if direct.has_path and direct.state != "partial":
+                start, prefix, result = here, (), direct
         if result.state == "start_blocked" and self._far_from_robot(start):
             # the desired pose ahead of a robot left behind is now inside an obstacle: that
             # start will not come free by waiting, the robot's own pose may do
@@ -545,6 +562,7 @@ class PathPlanner(Node):
             return  # nowhere further to follow: hold until the map changes
         self.plans[reason] += 1
         if result.has_path:
+            self._blocked_since = None
             self.path = result.segments
             self.path_id += 1
             self.path_out.publish(sg.to_path_list(self.path, now, self.path_id,
@@ -559,6 +577,21 @@ class PathPlanner(Node):
                                                   now, self.path_id, self.goal.goal_id))
             self.path = ()
         self._status(now, result.state, result.detail)
+
+    def _blocked(self, now: float, blocked_m: float) -> bool:
+        """Replan for a blockage ``blocked_m`` ahead on the path? At once within the
+        distance the robot needs to brake from full speed and clear it with its body;
+        further ahead once it has stayed for ``blocked_patience_s``."""
+        if not math.isfinite(blocked_m):
+            self._blocked_since = None
+            return False
+        if self._blocked_since is None:
+            self._blocked_since = now
+        p = self.profile
+        near_m = (p.max_speed_mps ** 2 / (2 * p.max_decel_mps2) + p.circumscribed_radius_m
+                  + p.footprint_padding_m)
+        return (blocked_m <= near_m
+                or now - self._blocked_since >= self.params.blocked_patience_s)
 
     def _give_up(self, now: float) -> bool:
         """Report ``gave_up`` once the goal (or the start) has been off the map or inside an

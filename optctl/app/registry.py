@@ -28,6 +28,7 @@ from optctl.core.robot import RobotProfile
 from perception.lidar_mapper import LidarMapperNode, LidarMapperParams
 from perception.pose_estimator import PoseEstimatorNode, PoseEstimatorParams
 from perception.sonar_mapper import SonarMapperNode, SonarMapperParams
+from perception.static_map import StaticMapNode, StaticMapParams
 from perception.vision.mapper import VisionMapperNode, VisionMapperParams
 from planning.footprint import FootprintPolicy, FootprintPolicyParams
 from planning.goal_publisher import GoalPublisher, GoalPublisherParams, GoalSpec
@@ -51,6 +52,8 @@ class Config:
     pose_estimator: PoseEstimatorParams = param(default_factory=PoseEstimatorParams)
     lidar_mapper: LidarMapperParams = param(default_factory=LidarMapperParams)
     sonar_mapper: SonarMapperParams = param(default_factory=SonarMapperParams)
+    #: a prior map, fused with the live maps (Nav2's static layer)
+    static_map: StaticMapParams = param(default_factory=StaticMapParams)
     planner: PlannerParams = param(default_factory=PlannerParams)
     crawler: CrawlerParams = param(default_factory=CrawlerParams)
     speed_profiler: SpeedProfilerParams = param(default_factory=SpeedProfilerParams)
@@ -99,6 +102,7 @@ class RunContext:
 #: each stack node's factory, in the order the simulated executor steps them at one instant:
 #: estimate, map, then plan, crawl, profile, steer (so a command uses this instant's data)
 NODE_FACTORIES: dict[str, Callable[[Config, RunContext], Node]] = {
+    "static_map": lambda c, run: StaticMapNode(c.static_map, c.lidar_mapper.grid, c.robot),
     "pose_estimator": lambda c, run: PoseEstimatorNode(c.pose_estimator, c.robot,
                                                        datum=run.datum(c), start=run.start),
     "lidar_mapper": lambda c, run: LidarMapperNode(c.lidar_mapper, c.robot),

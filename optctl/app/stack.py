@@ -75,6 +75,16 @@ def run_context(goals: Sequence | None, simulation, simulated_time: bool) -> Run
                       world_datum=simulation.datum, simulated_time=simulated_time)
 
 
+def wanted(name: str, config: Config, vision: bool = True) -> bool:
+    """Whether a run has the stack node ``name``: the vision mapper with a camera, the
+    prior map with a map file."""
+    if name == "vision_mapper":
+        return vision
+    if name == "static_map":
+        return bool(config.static_map.file)
+    return True
+
+
 def build_stack(config: Config, world, goals: Sequence, start, options: StackOptions,
                 node_names: Sequence[str] = STACK_NODES, bus: Bus | None = None) -> Stack:
     kind = backend_kind(config.drivers)
@@ -100,7 +110,7 @@ def build_stack(config: Config, world, goals: Sequence, start, options: StackOpt
         executor.add(SimCamera(camera, config.robot, world, simulation.robot,
                                seed=options.seed))
     for name in STACK_NODES:
-        if name in node_names and (options.vision or name != "vision_mapper"):
+        if name in node_names and wanted(name, config, options.vision):
             stack.nodes[name] = executor.add(build_node(name, config, run))
     if simulation is not None:  # config.faults: injected around devices and topics
         inject_faults(config, stack, options.seed)
@@ -212,6 +222,9 @@ def summarize(stack: Stack, config: Config, sim_time_s: float, wall_s: float) ->
         "result": result,  # reached, unreachable, timeout or collision (the exit status)
         "reason": reason,
         "node_failures": dict(stack.executor.failures.counts),
+        # where the computer's time went, busiest node first (this process's nodes)
+        "node_cpu_s": dict(sorted(((name, round(cpu, 2)) for name, cpu in
+                                   stack.executor.cpu_s.items()), key=lambda kv: -kv[1])),
         "outputs": list(stack.outputs),
         # on the wall clock: each periodic node's timing, and the MPC steps that solved
         # but took longer than the time budget as a whole (their commands were used)
@@ -284,8 +297,12 @@ def summary_text(summary: dict) -> str:
         else "stopped before reaching every goal")
     rows = {k: v for k, v in summary.items() if k not in ("outputs", "node_failures",
                                                            "reason", "timing",
-                                                           "fallback_reasons")}
+                                                           "fallback_reasons",
+                                                           "node_cpu_s")}
     text = table(rows, title=f"optctl run: {verdict}")
+    if summary.get("node_cpu_s"):
+        text += "\nCPU s by node: " + ", ".join(f"{k} {v:g}" for k, v in
+                                                 summary["node_cpu_s"].items())
     if summary.get("timing"):
         text += "\n" + timing_text(summary["timing"])
     if summary.get("fallback_reasons"):

@@ -79,6 +79,8 @@ class SimExecutor:
         self._on_message: list[int] = []
         self._triggered: list[bool] = []
         self.steps: dict[str, int] = {}
+        #: CPU seconds each node's steps took (its thread's CPU time: where time goes)
+        self.cpu_s: dict[str, float] = {}
         self.failures = NodeFailures()
         self.raise_errors = raise_errors
         self._stop = False
@@ -97,6 +99,7 @@ class SimExecutor:
         self.nodes.append(node)
         self._triggered.append(False)
         self.steps[node.name] = 0
+        self.cpu_s[node.name] = 0.0
         self._period_base.append(self._now_ns)
         if node.bus is None:
             node.bind(self.bus)
@@ -120,12 +123,15 @@ class SimExecutor:
     def _step(self, order: int) -> None:
         node = self.nodes[order]
         self.steps[node.name] += 1
+        cpu0 = time.thread_time()
         try:
             node.step(self._now_ns / NS)
         except Exception as error:
             if self.raise_errors:
                 raise
             self.failures.record(node, error)
+        finally:
+            self.cpu_s[node.name] += time.thread_time() - cpu0
 
     def _drain_messages(self) -> None:
         for _ in range(1000):  # bounded: a publish loop between on-message nodes is a bug
@@ -249,6 +255,7 @@ class RealTimeExecutor:
         self.failures = NodeFailures()
         self.restarts: dict[str, int] = {}
         self.steps: dict[str, int] = {}
+        self.cpu_s: dict[str, float] = {}  # as SimExecutor's (each node has its thread)
         self.timing: dict[str, PeriodTiming] = {}
         for node in nodes:
             self.add(node)
@@ -261,6 +268,7 @@ class RealTimeExecutor:
     def add(self, node: Node) -> Node:
         self.nodes.append(node)
         self.steps[node.name] = 0
+        self.cpu_s[node.name] = 0.0
         self.restarts[node.name] = 0
         if node.rate_hz is not None and not node.blocking:
             self.timing[node.name] = PeriodTiming(1.0 / node.rate_hz)
@@ -276,11 +284,14 @@ class RealTimeExecutor:
         return node
 
     def _guarded_step(self, node: Node, backoff: list[float]) -> None:
+        cpu0 = time.thread_time()
         try:
             node.step(self.clock())
             self.steps[node.name] += 1
             backoff[0] = self.BACKOFF_START_S
+            self.cpu_s[node.name] += time.thread_time() - cpu0
         except Exception as error:
+            self.cpu_s[node.name] += time.thread_time() - cpu0
             self.failures.record(node, error)
             self._stop.wait(backoff[0])
             backoff[0] = min(2 * backoff[0], self.BACKOFF_MAX_S)

@@ -61,18 +61,19 @@ def test_a_realtime_run_reports_each_nodes_timing_and_the_late_mpc_solves(capsys
 
 FIELD = """\
 name: field
-bounds: [-2.0, -2.0, 300.0, 4.0]
+bounds: [-2.0, -2.0, 400.0, 4.0]
 walls:
   - {start: [-1.0, -1.0], end: [-1.0, 3.0], thickness_m: 0.1}
 start: {x: 1.0, y: 1.0, psi: 0.0}
 goals:
-  - {x: 250.0, y: 1.0}
+  - {x: 350.0, y: 1.0}
 """
 
 
 def test_goal_off_the_planners_map_gives_up_with_status_3(tmp_path, capsys):
-    """A goal in the world but beyond anything the sensors reach: the planner reports
-    ``goal_off_map`` (as on a robot, with no world to check it against) and after
+    """A goal in the world but beyond the bounds of the mappers' grids (350 m out,
+    ``grid.max_size_m`` 300 m): the planner reports ``goal_off_map`` (as on a robot, with
+    no world to check it against) and after
     ``planner.give_up_s`` without progress the run ends, unreachable, with the reason."""
     world = tmp_path / "field.yaml"
     world.write_text(FIELD)
@@ -85,6 +86,37 @@ def test_goal_off_the_planners_map_gives_up_with_status_3(tmp_path, capsys):
     assert summary["planner_state"] == "gave_up"
     assert "outside the map" in summary["reason"]
     assert summary["sim_time_s"] < 5.0  # not the 60 s of --duration
+
+
+LONG_CORRIDOR = """\
+name: long_corridor
+walls:
+  - {start: [-0.05, -0.05], end: [80.05, -0.05], thickness_m: 0.1}
+  - {start: [-0.05, 3.05], end: [80.05, 3.05], thickness_m: 0.1}
+  - {start: [-0.05, -0.05], end: [-0.05, 3.05], thickness_m: 0.1}
+  - {start: [80.05, -0.05], end: [80.05, 3.05], thickness_m: 0.1}
+boxes:
+  - {x: 30.0, y: 1.0, size: [1.0, 1.2]}
+start: {x: 2.0, y: 1.5, psi: 0.0}
+goals:
+  - {x: 75.0, y: 1.5, psi: 0.0}
+"""
+
+
+def test_a_goal_beyond_what_the_robot_has_seen_is_planned_to_through_unknown_space(
+        tmp_path, capsys):
+    """73 m down a corridor, past a box, from a start whose first map (40 m) does not hold
+    the goal: the mappers' grids grow to hold it and the planner plans through unknown
+    space (earlier: ``goal_off_map`` for 30 s, then gave up). The lidar marks returns only
+    within ``lidar_mapper.max_range_m`` (20 m): with a degree of heading error a return 40 m
+    out lands across the corridor, and put the goal "inside an obstacle"."""
+    world = tmp_path / "long.yaml"
+    world.write_text(LONG_CORRIDOR)
+    assert main(["run", "--world", str(world), "--duration", "200", "--json",
+                 "--quiet"]) == 0
+    summary = _summary(capsys)
+    assert summary["reached"] == 1 and summary["collisions"] == 0
+    assert summary["optimal_time_ratio"] < 1.6
 
 
 def test_give_up_s_is_validated(tmp_path, capsys):
@@ -111,3 +143,38 @@ def test_help_documents_the_exit_status(capsys):
         main(["run", "--help"])
     out = capsys.readouterr().out
     assert "exit status" in out and "give_up_s" in out and "collision" in out
+
+
+DOOR = """\
+name: door
+walls:
+  - {start: [0.0, 0.0], end: [10.0, 0.0], thickness_m: 0.1}
+  - {start: [0.0, 6.0], end: [10.0, 6.0], thickness_m: 0.1}
+  - {start: [0.0, 0.0], end: [0.0, 6.0], thickness_m: 0.1}
+  - {start: [10.0, 0.0], end: [10.0, 6.0], thickness_m: 0.1}
+  - {start: [5.0, 0.0], end: [5.0, 2.6], thickness_m: 0.1}
+  - {start: [5.0, 3.4], end: [5.0, 6.0], thickness_m: 0.1}
+start: {x: 2.0, y: 1.5, psi: 0.0}
+goals:
+  - {x: 8.0, y: 4.5}
+"""
+
+
+def test_the_small_indoor_robot_passes_a_door_08_m_wide(tmp_path, capsys):
+    """configs/indoor_small.yaml (0.5 x 0.4 m, padded to 0.5 m wide) through a 0.8 m door
+    between two rooms, near the optimum (before ``planner.blocked_patience_s``: 2.2 x, the
+    door's edges moving a cell in each map sent the robot round the rooms' outside), which
+    the default 0.6 m wide wheelchair base (0.8 m padded) cannot pass."""
+    from pathlib import Path
+
+    world = tmp_path / "door.yaml"
+    world.write_text(DOOR)
+    small = Path(__file__).resolve().parents[2] / "configs" / "indoor_small.yaml"
+    assert main(["run", "--world", str(world), "--config", str(small), "--duration", "120",
+                 "--json", "--quiet"]) == 0
+    summary = _summary(capsys)
+    assert summary["reached"] == 1 and summary["collisions"] == 0
+    assert summary["optimal_time_ratio"] < 1.5
+    assert main(["run", "--world", str(world), "--duration", "60", "--json",
+                 "--quiet"]) == 3
+    assert _summary(capsys)["reached"] == 0

@@ -322,3 +322,27 @@ def test_node_sends_a_full_map_when_the_grid_grows():
     assert (last.origin_x, last.origin_y) == (node.grid.origin_x, node.grid.origin_y)
     assert last.cells.shape == node.grid.shape
     assert last.cost_at(34.01, 0.0) == 100  # the wall 4 m ahead of the last pose
+
+
+def test_the_grid_starts_around_the_robot_and_grows_to_hold_the_goal_within_its_bounds():
+    """A robot starting 500 m from the map origin (a GPS datum far off) gets a grid around
+    itself, not 500 m of empty cells; a goal 70 m away that it has not seen is on the map
+    (the planner plans to it through unknown space), one beyond ``grid.max_size_m`` is not
+    (the planner says goal_off_map)."""
+    from optctl.core.messages import Goal, PoseGoal
+
+    node, bus, maps, _ = _node(max_size_m=120.0)
+    bus.publish("pose_goal", PoseGoal(0.0, 1, (Goal(570.0, 300.0),)))
+    bus.publish("pose_actual", PoseEstimate(0.0, 500.0, 300.0, 0.0))
+    node.step(0.0)
+    grid = maps[-1]
+    width_m, height_m = grid.width * grid.resolution_m, grid.height * grid.resolution_m
+    assert grid.origin_x <= 500.0 - 6.0 and grid.origin_y <= 300.0 - 6.0  # around the robot
+    assert grid.origin_x >= 500.0 - 12.0 and width_m < 100.0  # and not from (0, 0)
+    assert grid.origin_x + width_m >= 570.0 + 5.0  # the goal, with room around it
+    assert height_m < 20.0  # grown only where the goal lies
+    cells = grid.width * grid.height
+    bus.publish("pose_goal", PoseGoal(1.0, 2, (Goal(800.0, 300.0),)))  # 300 m out: no
+    node.step(1.0)
+    assert node.grid.shape[0] * node.grid.shape[1] == cells
+    assert node.grid.origin_x + node.grid.shape[1] * grid.resolution_m < 800.0

@@ -115,9 +115,14 @@ def test_wall_across_the_path_triggers_a_valid_replan():
     bus.publish("crawler_des_state", CrawlerState(0.1, paths[-1].path_id, i, s, x, y, psi,
                                                   0.0, first[i].seg_type, 0.6))
     occ[40:160, 118:122] = True
-    walled = cspace(occ, 0.1)
-    bus.publish("cspace/lidar", walled)
+    bus.publish("cspace/lidar", cspace(occ, 0.1))
     node.step(0.1)
+    # 3.4 m ahead, further than the robot needs to brake and clear it: one map is not
+    # believed (a door a cell narrower in one map must not send the robot round)
+    assert len(paths) == 1
+    walled = cspace(occ, 1.2)  # still there in the maps of a second later: replan
+    bus.publish("cspace/lidar", walled)
+    node.step(1.2)
     assert len(paths) == 2 and node.plans["blocked"] == 1
     new = sg.from_path_list(paths[-1])
     assert paths[-1].path_id == paths[0].path_id + 1
@@ -256,8 +261,9 @@ start: {x: 1.5, y: 4.0, psi: 0.0}
 
 
 def test_simulated_wall_appearing_world_truth():
-    """In a simulated world, a wall appears across the path: the replan after that one map
-    update avoids it, checked against the world's true geometry with the real footprint."""
+    """In a simulated world, a wall appears across the path, far ahead: once it has stayed
+    in the maps for ``planner.blocked_patience_s`` the replan avoids it, checked against the
+    world's true geometry with the real footprint."""
     from perception.inflation import CostModel, inflate
     from robot_io.sim.world import world_from_text
 
@@ -283,6 +289,9 @@ def test_simulated_wall_appearing_world_truth():
     assert true_collisions(paths[-1].segments, 6.0) > 0  # the wall will cut this path
     bus.publish("cspace/lidar", cspace_at(6.0))
     node.step(6.0)
+    assert len(paths) == 1  # one map, the wall far ahead: not believed yet
+    bus.publish("cspace/lidar", cspace_at(7.0))
+    node.step(7.0)
     assert len(paths) == 2 and node.plans["blocked"] == 1 and statuses[-1].state == "ok"
     assert true_collisions(paths[-1].segments, 6.0) == 0
     end = sg.end_pose(paths[-1].segments[-1])

@@ -11,6 +11,7 @@ import math
 import signal
 import sys
 import threading
+from dataclasses import replace
 
 from optctl.app.distributed import run_distributed
 from optctl.app.kernels import announce_compilation
@@ -58,6 +59,10 @@ def add_arguments(parser) -> None:
                         "(max y), column 0 is west, the bottom-left corner is at (0, 0); "
                         "image pixels darker than 128 (of 255) are occupied, as is every .map "
                         "cell but . G S")
+    parser.add_argument("--map", metavar="FILE.yaml",
+                        help="a prior map (map_server YAML, e.g. from `optctl map --out`): "
+                        "planner, profiler and guard see its walls beside the live maps "
+                        "(config: static_map.file)")
     parser.add_argument("--resolution", type=float,
                         help="metres per cell of a .map or image (not for a .yaml scene, "
                         "whose grid sets its own)")
@@ -144,6 +149,8 @@ def main(args) -> int:
     if args.duration <= 0 or not math.isfinite(args.duration):
         raise UserError(f"--duration must be > 0 s, got {args.duration}")
     config = load_config(args.config)
+    if args.map is not None:
+        config = replace(config, static_map=replace(config.static_map, file=args.map))
     world = load_world(args.world, args.resolution, config.sim.map_unknown_solid)
     start, goals = mission_from_args(args, world)
     options = StackOptions(seed=args.seed, duration_s=args.duration, realtime=args.realtime,

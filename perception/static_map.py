@@ -1,0 +1,82 @@
+"""The prior map (Nav2's static layer): a map_server map as C-space on ``cspace/static``.
+
+A building's map from ``optctl map`` (or map_server, slam_toolbox) gives the planner, the
+speed profiler and the collision guard the walls the sensors have not reached yet. It is
+inflated with the live mappers' own cost model (:func:`perception.mapper_base.cost_model`,
+the LIDAR mapper's grid), so a wall costs the same wherever it was seen, and fused with the
+live maps by the one C-space input as the cell-wise maximum: a live sensor adds obstacles
+but never erases a wall of the map (a door the map shows shut stays shut: make a new map).
+Occupied are the cells map_saver writes as occupied (p >= 0.65) and, by default
+(``unknown_is_obstacle``), the cells the map does not know: planning through them would
+send the robot into the walls' insides and the space outside the building.
+
+The fused grid is the first source's (:data:`perception.cspace_input.CSPACE_TOPICS` lists
+this one first): with a prior map, planning covers the map's extent, not only what the
+robot has seen. The grid is republished every ``republish_s`` for consumers that join late
+(another process over Zenoh); unchanged cells cost its consumers one comparison.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from optctl.core.config import param
+from optctl.core.errors import UserError
+from optctl.core.messages import CSpaceGrid
+from optctl.core.node import Node
+from optctl.core.robot import RobotProfile
+from perception.grid import GridParams
+from perception.inflation import inflate
+from perception.mapper_base import cost_model
+from robot_io.formats.map_server import OCCUPIED_FROM, read_map_yaml
+
+
+@dataclass(frozen=True)
+class StaticMapParams:
+    file: str = param("", doc="a map_server YAML map (optctl map --out, map_saver, "
+                              "slam_toolbox): the prior map fused with the live ones "
+                              "('' none; optctl run --map sets it)")
+    unknown_is_obstacle: bool = param(True, doc="a cell the map does not know is an "
+                                                "obstacle (the map is the building: the "
+                                                "robot that made it never got there); "
+                                                "false: unknown, for the live maps to judge")
+    republish_s: float = param(2.0, lo=0.1, hi=3600.0,
+                               doc="the map goes out again this often (late joiners)")
+
+
+def static_cspace(path: str | Path, grid: GridParams, robot: RobotProfile,
+                  unknown_is_obstacle: bool = True, stamp: float = 0.0) -> CSpaceGrid:
+    """The map at ``path`` as C-space at ``grid``'s resolution (nearest cell if the map's
+    differs), inflated as the mappers inflate. FormatError names a bad file."""
+    m = read_map_yaml(path)
+    cells = m.cells
+    scale = m.resolution_m / grid.resolution_m
+    if abs(scale - 1.0) > 1e-9:  # resample: each grid cell takes the map cell at its centre
+        rows = int(round(cells.shape[0] * scale))
+        cols = int(round(cells.shape[1] * scale))
+        r = np.minimum(((np.arange(rows) + 0.5) / scale).astype(int), cells.shape[0] - 1)
+        c = np.minimum(((np.arange(cols) + 0.5) / scale).astype(int), cells.shape[1] - 1)
+        cells = cells[np.ix_(r, c)]
+    occupied = (cells >= OCCUPIED_FROM) | ((cells < 0) if unknown_is_obstacle else False)
+    known = (cells >= 0) | occupied
+    cspace = inflate(occupied, known, cost_model(grid, robot))
+    return CSpaceGrid(stamp, grid.resolution_m, m.origin_x, m.origin_y, cspace,
+                      source="static")
+
+
+class StaticMapNode(Node):
+    """The prior map on ``cspace/static``, loaded once at start."""
+
+    def __init__(self, params: StaticMapParams, grid: GridParams, robot: RobotProfile, *,
+                 topic: str = "cspace/static", name: str = "static_map"):
+        super().__init__(name, rate_hz=1.0 / params.republish_s)
+        if not params.file:
+            raise UserError("static_map.file is empty: give a map_server YAML (--map)")
+        self.grid = static_cspace(params.file, grid, robot, params.unknown_is_obstacle)
+        self.map_out = self.advertise(topic, CSpaceGrid, latched=True)
+
+    def step(self, now: float) -> None:
+        self.map_out.publish(replace(self.grid, stamp=now))
