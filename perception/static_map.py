@@ -6,7 +6,7 @@ inflated with the live mappers' own cost model (:func:`perception.mapper_base.co
 the LIDAR mapper's grid), so a wall costs the same wherever it was seen, and fused with the
 live maps by the one C-space input as the cell-wise maximum: a live sensor adds obstacles
 but never erases a wall of the map (a door the map shows shut stays shut: make a new map).
-Occupied are the cells map_saver writes as occupied (p >= 0.65) and, by default
+Occupied are the cells map_saver writes as occupied (p >= 0.65, ``occupied_from``) and, by default
 (``unknown_is_obstacle``), the cells the map does not know: planning through them would
 send the robot into the walls' insides and the space outside the building.
 
@@ -19,19 +19,16 @@ robot has seen. The grid is republished every ``republish_s`` for consumers that
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 
 from optctl.core.config import param
-from optctl.core.errors import UserError
 from optctl.core.messages import CSpaceGrid
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
 from perception.grid import GridParams
 from perception.inflation import inflate
 from perception.mapper_base import cost_model
-from robot_io.formats.map_server import OCCUPIED_FROM, read_map_yaml
 
 
 @dataclass(frozen=True)
@@ -39,6 +36,9 @@ class StaticMapParams:
     file: str = param("", doc="a map_server YAML map (optctl map --out, map_saver, "
                               "slam_toolbox): the prior map fused with the live ones "
                               "('' none; optctl run --map sets it)")
+    occupied_from: int = param(65, lo=1, hi=100,
+                               doc="a map cell this likely occupied (percent) or more is a "
+                                   "wall: 65 is what map_saver writes as occupied")
     unknown_is_obstacle: bool = param(True, doc="a cell the map does not know is an "
                                                 "obstacle (the map is the building: the "
                                                 "robot that made it never got there); "
@@ -47,35 +47,35 @@ class StaticMapParams:
                                doc="the map goes out again this often (late joiners)")
 
 
-def static_cspace(path: str | Path, grid: GridParams, robot: RobotProfile,
+def static_cspace(prior, grid: GridParams, robot: RobotProfile, occupied_from: int = 65,
                   unknown_is_obstacle: bool = True, stamp: float = 0.0) -> CSpaceGrid:
-    """The map at ``path`` as C-space at ``grid``'s resolution (nearest cell if the map's
-    differs), inflated as the mappers inflate. FormatError names a bad file."""
-    m = read_map_yaml(path)
-    cells = m.cells
-    scale = m.resolution_m / grid.resolution_m
+    """A map as read (``robot_io.formats.map_server.MapImage``: int8 cells, 100 occupied, 0
+    free, -1 unknown, row 0 at the bottom) as C-space at ``grid``'s resolution (nearest
+    cell if the map's differs), inflated as the mappers inflate."""
+    cells = prior.cells
+    scale = prior.resolution_m / grid.resolution_m
     if abs(scale - 1.0) > 1e-9:  # resample: each grid cell takes the map cell at its centre
         rows = int(round(cells.shape[0] * scale))
         cols = int(round(cells.shape[1] * scale))
         r = np.minimum(((np.arange(rows) + 0.5) / scale).astype(int), cells.shape[0] - 1)
         c = np.minimum(((np.arange(cols) + 0.5) / scale).astype(int), cells.shape[1] - 1)
         cells = cells[np.ix_(r, c)]
-    occupied = (cells >= OCCUPIED_FROM) | ((cells < 0) if unknown_is_obstacle else False)
+    occupied = (cells >= occupied_from) | ((cells < 0) if unknown_is_obstacle else False)
     known = (cells >= 0) | occupied
     cspace = inflate(occupied, known, cost_model(grid, robot))
-    return CSpaceGrid(stamp, grid.resolution_m, m.origin_x, m.origin_y, cspace,
+    return CSpaceGrid(stamp, grid.resolution_m, prior.origin_x, prior.origin_y, cspace,
                       source="static")
 
 
 class StaticMapNode(Node):
-    """The prior map on ``cspace/static``, loaded once at start."""
+    """The prior map on ``cspace/static``; ``prior`` is the map as read (see
+    :func:`static_cspace`; the app reads the file ``params.file`` names)."""
 
-    def __init__(self, params: StaticMapParams, grid: GridParams, robot: RobotProfile, *,
-                 topic: str = "cspace/static", name: str = "static_map"):
+    def __init__(self, params: StaticMapParams, prior, grid: GridParams, robot: RobotProfile,
+                 *, topic: str = "cspace/static", name: str = "static_map"):
         super().__init__(name, rate_hz=1.0 / params.republish_s)
-        if not params.file:
-            raise UserError("static_map.file is empty: give a map_server YAML (--map)")
-        self.grid = static_cspace(params.file, grid, robot, params.unknown_is_obstacle)
+        self.grid = static_cspace(prior, grid, robot, params.occupied_from,
+                                  params.unknown_is_obstacle)
         self.map_out = self.advertise(topic, CSpaceGrid, latched=True)
 
     def step(self, now: float) -> None:

@@ -34,6 +34,7 @@ from planning.footprint import FootprintPolicy, FootprintPolicyParams
 from planning.goal_publisher import GoalPublisher, GoalPublisherParams, GoalSpec
 from planning.planner import PathPlanner, PlannerParams
 from robot_io.driver_params import DriversParams
+from robot_io.formats.map_server import read_map_yaml
 from robot_io.sim.params import SimParams
 from robot_io.transport import TransportParams
 
@@ -102,7 +103,8 @@ class RunContext:
 #: each stack node's factory, in the order the simulated executor steps them at one instant:
 #: estimate, map, then plan, crawl, profile, steer (so a command uses this instant's data)
 NODE_FACTORIES: dict[str, Callable[[Config, RunContext], Node]] = {
-    "static_map": lambda c, run: StaticMapNode(c.static_map, c.lidar_mapper.grid, c.robot),
+    "static_map": lambda c, run: StaticMapNode(c.static_map, read_prior_map(c.static_map),
+                                               c.lidar_mapper.grid, c.robot),
     "pose_estimator": lambda c, run: PoseEstimatorNode(c.pose_estimator, c.robot,
                                                        datum=run.datum(c), start=run.start),
     "lidar_mapper": lambda c, run: LidarMapperNode(c.lidar_mapper, c.robot),
@@ -126,6 +128,14 @@ NODE_FACTORIES: dict[str, Callable[[Config, RunContext], Node]] = {
                                                          c.collision_guard.padding_steps)),
 }
 STACK_NODES = tuple(NODE_FACTORIES)
+
+
+def read_prior_map(params: StaticMapParams):
+    """The map file ``static_map.file`` names; UserError (one line) if there is none or it
+    is not a map_server map."""
+    if not params.file:
+        raise UserError("static_map.file is empty: give a map_server YAML (--map)")
+    return read_map_yaml(params.file)
 
 
 def build_node(name: str, config: Config, run: RunContext | None = None) -> Node:

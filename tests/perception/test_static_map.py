@@ -14,7 +14,7 @@ from optctl.core.messages import CSpaceGrid
 from optctl.core.node import Node
 from perception.cspace_input import CSpaceInput
 from perception.static_map import static_cspace
-from robot_io.formats.map_server import write_map_yaml
+from robot_io.formats.map_server import read_map_yaml, write_map_yaml
 
 CONFIG = Config()
 GRID = CONFIG.lidar_mapper.grid
@@ -41,7 +41,7 @@ def cell(grid: CSpaceGrid, x: float, y: float) -> int:
 
 
 def test_a_map_becomes_the_mappers_cspace_with_its_unknown_an_obstacle(tmp_path):
-    grid = static_cspace(two_rooms(tmp_path / "rooms.yaml"), GRID, CONFIG.robot)
+    grid = static_cspace(read_map_yaml(two_rooms(tmp_path / "rooms.yaml")), GRID, CONFIG.robot)
     assert grid.resolution_m == GRID.resolution_m and grid.source == "static"
     assert cell(grid, 10.0, 5.0) == CSpaceGrid.LETHAL  # the wall
     inscribed = CONFIG.robot.inscribed_radius_m
@@ -50,17 +50,19 @@ def test_a_map_becomes_the_mappers_cspace_with_its_unknown_an_obstacle(tmp_path)
     assert cell(grid, 10.0, 2.5) == 0  # free, far from walls
     assert cell(grid, 18.0, 5.0) == 0  # the door
     assert cell(grid, 0.2, 2.5) == CSpaceGrid.LETHAL  # unknown: nobody was there
-    kept = static_cspace(tmp_path / "rooms.yaml", GRID, CONFIG.robot,
+    kept = static_cspace(read_map_yaml(tmp_path / "rooms.yaml"), GRID, CONFIG.robot,
                          unknown_is_obstacle=False)
     assert cell(kept, 0.1, 2.5) == -1
     # a coarser map is read at the mappers' resolution, its walls where they were
-    coarse = static_cspace(two_rooms(tmp_path / "coarse.yaml", 0.1), GRID, CONFIG.robot)
+    coarse = static_cspace(read_map_yaml(two_rooms(tmp_path / "coarse.yaml", 0.1)), GRID,
+                           CONFIG.robot)
     assert coarse.cells.shape == grid.cells.shape
     assert cell(coarse, 10.0, 5.0) == CSpaceGrid.LETHAL and cell(coarse, 18.0, 5.0) == 0
 
 
 def test_a_live_map_adds_obstacles_but_does_not_erase_a_wall_of_the_prior(tmp_path):
-    prior = static_cspace(two_rooms(tmp_path / "rooms.yaml"), GRID, CONFIG.robot)
+    prior = static_cspace(read_map_yaml(two_rooms(tmp_path / "rooms.yaml")), GRID,
+                          CONFIG.robot)
     live = np.zeros((160, 160), dtype=np.int8)  # the LIDAR sees 8 x 8 m free ...
     live[100:110, 20:30] = CSpaceGrid.LETHAL  # ... but for a box the map does not have
     reader = Node("reader")
