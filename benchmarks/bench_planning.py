@@ -13,16 +13,14 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import time
-from pathlib import Path
 
 import numpy as np
 
+from benchmarks.data import DATA as SHARED
 from optctl.core.output import emit, table
 
-DATA = Path(os.environ.get("OPTCTL_DATA", Path(__file__).resolve().parent.parent.parent
-                          / "shared" / "data")) / "movingai"
+DATA = SHARED / "movingai"
 MAPS = ("arena", "den312d", "8room_000", "Berlin_0_256", "maze512-1-0", "random512-10-0")
 
 

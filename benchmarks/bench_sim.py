@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
 
+from benchmarks.data import DATA as SHARED
 from optctl.app.registry import Config
 from optctl.core.bus import Bus
 from optctl.core.executors import SimExecutor
@@ -30,8 +29,7 @@ from robot_io.sim import raycast as rc
 from robot_io.sim.simulation import build_simulation
 from robot_io.sim.world import World, load_world
 
-DATA = Path(os.environ.get("OPTCTL_DATA",
-                           Path(__file__).resolve().parent.parent.parent / "shared" / "data"))
+DATA = SHARED
 MOVINGAI = DATA / "movingai" / "maps" / "den312d.map"
 SENSORS = ("odometry", "lidar", "gps")
 

@@ -9,7 +9,11 @@ the time taken from the start against the time-optimal traversal of the way the 
 finds with the whole world known (``optctl.app.optimum``: detours, waits and replans count),
 and the real-time factor.
 
-    python -m benchmarks.bench_stack [--json] [--only NAME] [--seeds N]
+``--suite buildings`` runs the real buildings instead (``benchmarks.buildings``: maps made
+from the CARMEN logs, trips the logging robot drove, the small indoor robot), each trip
+twice: explored (no map) and known (the map as ``--map`` gives it); ``all`` runs both.
+
+    python -m benchmarks.bench_stack [--json] [--only NAME] [--seeds N] [--suite S]
 """
 
 from __future__ import annotations
@@ -19,11 +23,14 @@ import math
 import statistics
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from tempfile import TemporaryDirectory
 
 import numpy as np
 
-from optctl.app.registry import Config
+from benchmarks import buildings
+from optctl.app.registry import Config, load_config
 from optctl.app.stack import StackOptions, run_stack
 from optctl.core.messages import Goal
 from optctl.core.output import emit, table
@@ -44,6 +51,9 @@ class Scenario:
     goals: tuple[Goal, ...]
     reachable: bool = True
     duration_s: float = 240.0
+    start: Pose2D | None = None  # None: the world's
+    config: Config = field(default_factory=Config)
+    mode: str = "generated"  # or a building's: "explore" (no map), "known" (--map)
 
 
 def _box_walls(xmin, ymin, xmax, ymax, thickness=0.2) -> list[Wall]:
@@ -161,42 +171,43 @@ def scenarios(seeds: int = 3) -> list[Scenario]:
     return out
 
 
-def run_one(s: Scenario, config: Config, seed: int) -> dict:
-    summary = run_stack(config, s.world, list(s.goals), None,
+def building_scenarios(folder: Path) -> list[Scenario]:
+    """Every building's trips (``benchmarks.buildings``), each explored (no map) and known
+    (the map as ``--map`` gives it: the static layer)."""
+    base = load_config(buildings.CONFIG)
+    out = []
+    for building in buildings.BUILDINGS:
+        map_yaml = buildings.make_map(building, folder)
+        world = buildings.building_world(map_yaml, building)
+        for k, (start, goal) in enumerate(buildings.trip_pairs(building, map_yaml)):
+            known = replace(base, static_map=replace(base.static_map, file=str(map_yaml)))
+            for mode, config in (("explore", base), ("known", known)):
+                out.append(Scenario(f"{building}_{k}_{mode}", world, (goal,),
+                                    duration_s=300.0, start=start, config=config, mode=mode))
+    return out
+
+
+def run_one(s: Scenario, seed: int) -> dict:
+    summary = run_stack(s.config, s.world, list(s.goals), s.start,
                         StackOptions(seed=seed, duration_s=s.duration_s, progress=None))
     partial = summary["partial_reported"]
-    return {"name": s.name, "reachable": s.reachable, "goals": summary["goals"],
+    return {"name": s.name, "mode": s.mode, "reachable": s.reachable,
+            "goals": summary["goals"],
             "reached": summary["reached"], "collisions": summary["collisions"],
             "partial": partial, "optimal_time_ratio": summary["optimal_time_ratio"],
             "real_time_factor": summary["real_time_factor"],
             "sim_time_s": summary["sim_time_s"], "wall_time_s": summary["wall_time_s"],
             "replans": summary["replans"], "fallbacks": summary["fallbacks"],
             "max_lateral_error_m": summary["max_lateral_error_m"],
-            "node_failures": summary["node_failures"]}
+            "plans": summary["plans"], "node_failures": summary["node_failures"],
+            "node_cpu_s": summary["node_cpu_s"]}
 
 
-def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(prog="bench_stack", description=__doc__.split("\n")[0])
-    parser.add_argument("--json", action="store_true")
-    parser.add_argument("--only", help="run the scenarios whose name starts with this")
-    parser.add_argument("--seeds", type=int, default=3,
-                        help="worlds per generated family (default 3: 20 scenarios)")
-    args = parser.parse_args(argv)
-    config = Config()
-    # each scenario keeps its seed (its place in the whole suite) when --only picks it out
-    chosen = [(k, s) for k, s in enumerate(scenarios(args.seeds))
-              if not args.only or s.name.startswith(args.only)]
-    rows = []
-    started = time.perf_counter()
-    for k, s in chosen:
-        row = run_one(s, config, seed=k)
-        rows.append(row)
-        print(f"{s.name:16s} reached {row['reached']}/{row['goals']}  collisions "
-              f"{row['collisions']}  partial {row['partial']!s:5s}  ratio "
-              f"{row['optimal_time_ratio']}  rtf {row['real_time_factor']}", file=sys.stderr)
+def suite_figures(rows: list[dict]) -> dict:
+    """One suite's totals: goals reached, collisions, the time ratio, the real-time factor."""
     reachable = [r for r in rows if r["reachable"]]
     ratios = [r["optimal_time_ratio"] for r in reachable if r["optimal_time_ratio"] is not None]
-    figures = {
+    return {
         "scenarios": len(rows),
         "goals": sum(r["goals"] for r in rows),
         "reachable_goals": sum(r["goals"] for r in reachable),
@@ -205,15 +216,60 @@ def main(argv=None) -> dict:
         "unreachable_reported": sum(1 for r in rows if not r["reachable"] and r["partial"]),
         "collisions": sum(r["collisions"] or 0 for r in rows),
         "max_optimal_time_ratio": max(ratios) if ratios else None,
+        "median_optimal_time_ratio": statistics.median(ratios) if ratios else None,
+        "median_plans": statistics.median(r["plans"] for r in rows),
         "median_real_time_factor": statistics.median(r["real_time_factor"] for r in rows),
         "node_failures": sum(sum(r["node_failures"].values()) for r in rows),
-        "wall_time_s": round(time.perf_counter() - started, 1),
-        "runs": rows,
     }
-    lines = [table({k: v for k, v in figures.items() if k != "runs"},
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(prog="bench_stack", description=__doc__.split("\n")[0])
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--only", help="run the scenarios whose name starts with this")
+    parser.add_argument("--seeds", type=int, default=3,
+                        help="worlds per generated family (default 3: 20 scenarios)")
+    parser.add_argument("--suite", choices=("generated", "buildings", "all"),
+                        default="generated",
+                        help="the generated worlds (default), the real buildings (CARMEN "
+                             "logs' maps, explored and known: needs the shared data), or both")
+    args = parser.parse_args(argv)
+    with TemporaryDirectory(prefix="bench_buildings_") as folder:
+        suite = scenarios(args.seeds) if args.suite != "buildings" else []
+        if args.suite != "generated":
+            if not buildings.log_path(buildings.BUILDINGS[0]).is_file():
+                raise SystemExit(f"bench_stack: CARMEN logs not found under {buildings.DATA} "
+                                 "(set OPTCTL_DATA to the shared data folder)")
+            suite += building_scenarios(Path(folder))
+        # each scenario keeps its seed (its place in the whole suite) when --only picks it
+        chosen = [(k, s) for k, s in enumerate(suite)
+                  if not args.only or s.name.startswith(args.only)]
+        rows = []
+        started = time.perf_counter()
+        for k, s in chosen:
+            row = run_one(s, seed=k)
+            rows.append(row)
+            print(f"{s.name:20s} reached {row['reached']}/{row['goals']}  collisions "
+                  f"{row['collisions']}  partial {row['partial']!s:5s}  ratio "
+                  f"{row['optimal_time_ratio']}  plans {row['plans']}  rtf "
+                  f"{row['real_time_factor']}", file=sys.stderr)
+    generated = [r for r in rows if r["mode"] == "generated"]
+    figures = suite_figures(generated) if generated else {}
+    for mode in ("explore", "known"):
+        of_mode = [r for r in rows if r["mode"] == mode]
+        if of_mode:
+            figures[f"buildings_{mode}"] = suite_figures(of_mode)
+    figures["wall_time_s"] = round(time.perf_counter() - started, 1)
+    figures["runs"] = rows
+    lines = [table({k: v for k, v in figures.items() if k != "runs"
+                    and not k.startswith("buildings_")},
                    title="scenario suite (whole stack, simulated time)")]
+    for mode in ("explore", "known"):
+        if f"buildings_{mode}" in figures:
+            lines.append(table(figures[f"buildings_{mode}"],
+                               title=f"real buildings, {mode}"))
     for r in rows:
-        lines.append(f"  {r['name']:16s} {r['reached']}/{r['goals']} reached, "
+        lines.append(f"  {r['name']:20s} {r['reached']}/{r['goals']} reached, "
                      f"{r['collisions']} collisions, ratio {r['optimal_time_ratio']}, "
                      f"rtf {r['real_time_factor']}, {r['replans']} replans"
                      + ("" if r["reachable"] else f", partial reported: {r['partial']}"))

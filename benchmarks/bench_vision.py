@@ -18,13 +18,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import os
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
 
+from benchmarks.data import DATA as SHARED
 from optctl.app.registry import Config
 from optctl.core.camera_model import Intrinsics, intrinsics_for
 from optctl.core.geometry import points_to_world
@@ -35,8 +34,7 @@ from perception.vision.mapper import VisionMapper, VisionMapperParams
 from robot_io.sim.camera import CameraRenderer
 from robot_io.sim.world import default_world
 
-DATA = Path(os.environ.get("OPTCTL_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
-            ) / "igvc" / "images"
+DATA = SHARED / "igvc" / "images"
 IGVC_1024 = Intrinsics(621.0, 621.0, 511.5, 383.5, 1024, 768)
 ROBOT = RobotProfile(camera_mount=MountPose(x=0.2, z=1.2, pitch=0.35))
 #: a simulated 640x480 frame (ms): at 2 Hz the camera must stay well under 10 ms a frame

@@ -66,13 +66,14 @@ class PlannerParams:
                                         doc="cell of the heading lattice searched where "
                                             "the footprint must turn in a tight place")
     blocked_patience_s: float = param(1.0, lo=0.0, hi=60.0,
-                                      doc="a map that blocks the path further ahead than "
-                                          "the robot needs to brake and clear it replans "
-                                          "only once the path has stayed blocked this long "
-                                          "(two full maps): a door that one map shows a "
-                                          "cell narrower must not send the robot round the "
-                                          "building; nearer, at once (the profiler brakes "
-                                          "for it meanwhile)")
+                                      doc="a map that blocks a path planned less than 5 s "
+                                          "ago further ahead than the robot needs to brake "
+                                          "and clear it replans only once the path has "
+                                          "stayed blocked this long (two full maps): a door "
+                                          "that one map shows a cell narrower must not "
+                                          "send the robot round the building; nearer, or "
+                                          "an older path, at once (the profiler brakes for "
+                                          "it meanwhile)")
     give_up_s: float = param(30.0, lo=0.1, hi=86400.0,
                              doc="the goal (or the start) off the map or inside an "
                                  "obstacle this long with no new goal and no path found "
@@ -442,6 +443,7 @@ class PathPlanner(Node):
         self._behind_since: float | None = None
         self._failing_since: float | None = None  # since when no path could be planned
         self._blocked_since: float | None = None  # since when the path has been blocked
+        self._path_since = -math.inf  # when the path was planned
 
     # -- inputs ---------------------------------------------------------------------------
     def _take_inputs(self) -> tuple[bool, bool]:
@@ -541,14 +543,6 @@ class PathPlanner(Node):
             self._status(now, "no_start", "no crawler state or pose estimate yet")
             return
         result = self.core.plan(grid, start, self.goal.alternatives, prefix)
-        if (not result.has_path or result.state == "partial") and self.pose is not None:
-            # the braking distance kept straight ahead, or the desired pose itself, may sit
-            # where no way goes on (close to what blocked the path): brake harder, from the
-            # robot's own pose, if a way goes on from there
-            here = (self.pose.x, self.pose.y, self.pose.psi)
-            direct = self.core.plan(grid, here, self.goal.alternatives, ())
-            if direct.has_path and direct.state != "partial":
-                start, prefix, result = here, (), direct
         if result.state == "start_blocked" and self._far_from_robot(start):
             # the desired pose ahead of a robot left behind is now inside an obstacle: that
             # start will not come free by waiting, the robot's own pose may do
@@ -563,6 +557,7 @@ class PathPlanner(Node):
         self.plans[reason] += 1
         if result.has_path:
             self._blocked_since = None
+            self._path_since = now
             self.path = result.segments
             self.path_id += 1
             self.path_out.publish(sg.to_path_list(self.path, now, self.path_id,
@@ -580,8 +575,10 @@ class PathPlanner(Node):
 
     def _blocked(self, now: float, blocked_m: float) -> bool:
         """Replan for a blockage ``blocked_m`` ahead on the path? At once within the
-        distance the robot needs to brake from full speed and clear it with its body;
-        further ahead once it has stayed for ``blocked_patience_s``."""
+        distance the robot needs to brake from full speed and clear it with its body, or
+        when the path is older than ``FRESH_PATH_S``; a fresh path blocked further ahead,
+        once the blockage has stayed for ``blocked_patience_s`` (the replans that flip
+        between two ways as a door's edges move a cell from map to map come fast)."""
         if not math.isfinite(blocked_m):
             self._blocked_since = None
             return False
@@ -590,7 +587,7 @@ class PathPlanner(Node):
         p = self.profile
         near_m = (p.max_speed_mps ** 2 / (2 * p.max_decel_mps2) + p.circumscribed_radius_m
                   + p.footprint_padding_m)
-        return (blocked_m <= near_m
+        return (blocked_m <= near_m or now - self._path_since >= FRESH_PATH_S
                 or now - self._blocked_since >= self.params.blocked_patience_s)
 
     def _give_up(self, now: float) -> bool:
@@ -648,6 +645,9 @@ class PathPlanner(Node):
         self.status_out.publish(Status(now, self.name, state, detail, counters))
 
 
+#: a path planned this recently (s) is kept through a far blockage for
+#: ``blocked_patience_s``; an older one is replanned at once, as it always was
+FRESH_PATH_S = 5.0
 #: planner states in which no path can be planned until the goal or the map changes
 NO_WAY = frozenset({"goal_off_map", "goal_blocked", "start_off_map", "start_blocked",
                     "invalid_goal", "invalid_start"})

@@ -117,8 +117,9 @@ def test_wall_across_the_path_triggers_a_valid_replan():
     occ[40:160, 118:122] = True
     bus.publish("cspace/lidar", cspace(occ, 0.1))
     node.step(0.1)
-    # 3.4 m ahead, further than the robot needs to brake and clear it: one map is not
-    # believed (a door a cell narrower in one map must not send the robot round)
+    # 3.4 m ahead of a path planned 0.1 s ago, further than the robot needs to brake and
+    # clear it: one map is not believed (a door a cell narrower in one map must not send
+    # the robot round)
     assert len(paths) == 1
     walled = cspace(occ, 1.2)  # still there in the maps of a second later: replan
     bus.publish("cspace/lidar", walled)
@@ -261,9 +262,9 @@ start: {x: 1.5, y: 4.0, psi: 0.0}
 
 
 def test_simulated_wall_appearing_world_truth():
-    """In a simulated world, a wall appears across the path, far ahead: once it has stayed
-    in the maps for ``planner.blocked_patience_s`` the replan avoids it, checked against the
-    world's true geometry with the real footprint."""
+    """In a simulated world, a wall appears across the path 6 s after it was planned: the
+    replan after that one map update avoids it, checked against the world's true geometry
+    with the real footprint."""
     from perception.inflation import CostModel, inflate
     from robot_io.sim.world import world_from_text
 
@@ -289,9 +290,6 @@ def test_simulated_wall_appearing_world_truth():
     assert true_collisions(paths[-1].segments, 6.0) > 0  # the wall will cut this path
     bus.publish("cspace/lidar", cspace_at(6.0))
     node.step(6.0)
-    assert len(paths) == 1  # one map, the wall far ahead: not believed yet
-    bus.publish("cspace/lidar", cspace_at(7.0))
-    node.step(7.0)
     assert len(paths) == 2 and node.plans["blocked"] == 1 and statuses[-1].state == "ok"
     assert true_collisions(paths[-1].segments, 6.0) == 0
     end = sg.end_pose(paths[-1].segments[-1])
