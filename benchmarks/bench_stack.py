@@ -11,7 +11,9 @@ and the real-time factor.
 
 ``--suite buildings`` runs the real buildings instead (``benchmarks.buildings``: maps made
 from the CARMEN logs, trips the logging robot drove, the small indoor robot), each trip
-twice: explored (no map) and known (the map as ``--map`` gives it); ``all`` runs both.
+twice: explored (no map) and known (the map as ``--map`` gives it); ``all`` runs both. A
+trip for which the planner finds no way even on the true world counts as an unreachable
+goal (``unreachable_goals``; ``unreachable_reported``: those it said ``partial`` for).
 
     python -m benchmarks.bench_stack [--json] [--only NAME] [--seeds N] [--suite S]
 """
@@ -30,9 +32,10 @@ from tempfile import TemporaryDirectory
 import numpy as np
 
 from benchmarks import buildings
+from optctl.app.optimum import optimal_time_s
 from optctl.app.registry import Config, load_config
 from optctl.app.stack import StackOptions, run_stack
-from optctl.core.messages import Goal
+from optctl.core.messages import Goal, PoseGoal
 from optctl.core.output import emit, table
 from robot_io.sim.scene import Box, Circle, MovingObstacle, Pose2D, Wall
 from robot_io.sim.world import World, load_world
@@ -180,10 +183,15 @@ def building_scenarios(folder: Path) -> list[Scenario]:
         map_yaml = buildings.make_map(building, folder)
         world = buildings.building_world(map_yaml, building)
         for k, (start, goal) in enumerate(buildings.trip_pairs(building, map_yaml)):
+            # a trip the planner finds no way for even on the true world (a door the map
+            # draws narrower than the padded body) is counted apart, as an unreachable goal
+            feasible = optimal_time_s(world, base, PoseGoal(0.0, 1, (goal,)),
+                                      (start.x, start.y, start.psi), 0.0) is not None
             known = replace(base, static_map=replace(base.static_map, file=str(map_yaml)))
             for mode, config in (("explore", base), ("known", known)):
                 out.append(Scenario(f"{building}_{k}_{mode}", world, (goal,),
-                                    duration_s=300.0, start=start, config=config, mode=mode))
+                                    reachable=feasible, duration_s=300.0, start=start,
+                                    config=config, mode=mode))
     return out
 
 
