@@ -110,13 +110,14 @@ def test_a_topic_cannot_go_both_ways():
 
 def test_distributed_run_reaches_the_goal_over_zenoh(capsys):
     """Simulator (camera included) + control in this process, mapping + planning in another,
-    on loopback."""
+    on loopback. On a loaded host the child's start alone took 26 s of the run's wall-clock
+    time, so the run may take 120 s; it ends when the goal is reached (about 15 s here)."""
     import json
 
     from optctl.app.cli import main
 
     assert main(["run", "--distributed", "--world", "corridor", "--goal", "6,1",
-                 "--duration", "60", "--json", "--quiet"]) == 0
+                 "--duration", "120", "--json", "--quiet"]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["processes"] == 2
     assert summary["reached"] == 1 and summary["collisions"] == 0
