@@ -64,6 +64,16 @@ class NodeFailures:
         return sum(self.counts.values())
 
 
+def timed_step(node: Node, now: float, cpu_s: dict[str, float]) -> None:
+    """``node.step(now)``, its thread's CPU time added to ``cpu_s[node.name]`` (also when
+    the step raises)."""
+    cpu0 = time.thread_time()
+    try:
+        node.step(now)
+    finally:
+        cpu_s[node.name] += time.thread_time() - cpu0
+
+
 class SimExecutor:
     """Deterministic simulated-time executor."""
 
@@ -123,15 +133,12 @@ class SimExecutor:
     def _step(self, order: int) -> None:
         node = self.nodes[order]
         self.steps[node.name] += 1
-        cpu0 = time.thread_time()
         try:
-            node.step(self._now_ns / NS)
+            timed_step(node, self._now_ns / NS, self.cpu_s)
         except Exception as error:
             if self.raise_errors:
                 raise
             self.failures.record(node, error)
-        finally:
-            self.cpu_s[node.name] += time.thread_time() - cpu0
 
     def _drain_messages(self) -> None:
         for _ in range(1000):  # bounded: a publish loop between on-message nodes is a bug
@@ -284,14 +291,11 @@ class RealTimeExecutor:
         return node
 
     def _guarded_step(self, node: Node, backoff: list[float]) -> None:
-        cpu0 = time.thread_time()
         try:
-            node.step(self.clock())
+            timed_step(node, self.clock(), self.cpu_s)
             self.steps[node.name] += 1
             backoff[0] = self.BACKOFF_START_S
-            self.cpu_s[node.name] += time.thread_time() - cpu0
         except Exception as error:
-            self.cpu_s[node.name] += time.thread_time() - cpu0
             self.failures.record(node, error)
             self._stop.wait(backoff[0])
             backoff[0] = min(2 * backoff[0], self.BACKOFF_MAX_S)
