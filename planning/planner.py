@@ -444,6 +444,10 @@ class PathPlanner(Node):
         self._failing_since: float | None = None  # since when no path could be planned
         self._blocked_since: float | None = None  # since when the path has been blocked
         self._path_since = -math.inf  # when the path was planned
+        #: braking from full speed, then the body and its padding: a blockage this near is
+        #: replanned for at once
+        self._near_m = (profile.max_speed_mps ** 2 / (2 * profile.max_decel_mps2)
+                        + profile.circumscribed_radius_m + profile.footprint_padding_m)
 
     # -- inputs ---------------------------------------------------------------------------
     def _take_inputs(self) -> tuple[bool, bool]:
@@ -584,10 +588,7 @@ class PathPlanner(Node):
             return False
         if self._blocked_since is None:
             self._blocked_since = now
-        p = self.profile
-        near_m = (p.max_speed_mps ** 2 / (2 * p.max_decel_mps2) + p.circumscribed_radius_m
-                  + p.footprint_padding_m)
-        return (blocked_m <= near_m or now - self._path_since >= FRESH_PATH_S
+        return (blocked_m <= self._near_m or now - self._path_since >= FRESH_PATH_S
                 or now - self._blocked_since >= self.params.blocked_patience_s)
 
     def _give_up(self, now: float) -> bool:
