@@ -3,8 +3,11 @@
 An arc of radius R replaces the corner of turn angle theta by cutting R·tan(theta/2) off
 each adjacent line; it is used only when that fits in the lines (half of an inner line, so
 two corners never overlap) and the caller's clearance check accepts it, otherwise the robot
-stops and spins on the corner. A final spin meets the goal heading. Each segment is built
-from the previous segment's end pose, so the chain is continuous by construction.
+stops and spins on the corner. R is the widest the lines leave room for, up to a cap (the
+radius beyond which the lateral acceleration no longer limits the speed), halved until
+the clearance check accepts it, never below the minimum turn radius. A final spin meets
+the goal heading. Each segment is built from the previous segment's end pose, so the chain
+is continuous by construction.
 """
 
 from __future__ import annotations
@@ -62,16 +65,30 @@ def arc_limits(limits: sg.SegmentLimits, radius_m: float, max_lateral_accel: flo
                             limits.max_decel)
 
 
+def _radii(widest_m: float, r_min: float) -> list[float]:
+    """Arc radii to try at a corner, widest first (halving), down to ``r_min``; none when
+    even ``r_min`` does not fit the corner's lines."""
+    if widest_m < r_min - _EPS:
+        return []
+    out = [widest_m]
+    while out[-1] / 2 > r_min:
+        out.append(out[-1] / 2)
+    return out + ([r_min] if out[-1] > r_min + _EPS else [])
+
+
 def fit_segments(points: np.ndarray, start_psi: float, goal_psi: float | None,
                  limits: sg.SegmentLimits, min_turn_radius_m: float,
                  arc_ok: Callable[[PathSegment], bool] = lambda seg: True,
                  arc_limits_for: Callable[[float], sg.SegmentLimits] | None = None,
+                 max_turn_radius_m: float | None = None,
                  ) -> tuple[PathSegment, ...]:
     """Segments along ``points`` (M, 2) world metres, starting with heading ``start_psi``.
 
     ``arc_ok`` is the clearance check of a candidate arc (footprint against the maps);
     ``arc_limits_for(radius)`` gives an arc's limits (default: ``limits``). With
-    ``min_turn_radius_m`` = 0 every corner is a spin.
+    ``min_turn_radius_m`` = 0 every corner is a spin. With ``max_turn_radius_m`` a corner
+    takes the widest arc up to it that its lines leave room for and ``arc_ok`` accepts
+    (halving down to the minimum): a wider arc is driven faster (v² = a_lat·R).
     """
     pts = clean_polyline(points)
     x, y = float(pts[0][0]), float(pts[0][1])
@@ -94,24 +111,26 @@ def fit_segments(points: np.ndarray, start_psi: float, goal_psi: float | None,
         # cut[i]: distance trimmed from both legs around vertex i + 1 by an arc (0: spin)
         cut = [0.0] * n_legs
         arcs: list[PathSegment | None] = [None] * n_legs
-        R = float(min_turn_radius_m)
+        r_min = float(min_turn_radius_m)
+        r_max = max(r_min, float(max_turn_radius_m or 0.0))
         for i in range(n_legs - 1):
             theta = sg.wrap_angle(heads[i + 1] - heads[i])
-            if R <= 0 or abs(theta) < _EPS or abs(theta) > MAX_ARC_TURN_RAD:
+            if r_min <= 0 or abs(theta) < _EPS or abs(theta) > MAX_ARC_TURN_RAD:
                 continue
-            d = R * math.tan(abs(theta) / 2)
+            half_tan = math.tan(abs(theta) / 2)
             room_in = lengths[i] if i == 0 else lengths[i] / 2
             room_out = lengths[i + 1] if i + 1 == n_legs - 1 else lengths[i + 1] / 2
-            if d > min(room_in, room_out):
-                continue
             vx, vy = pts[i + 1]
-            ax = vx - d * math.cos(heads[i])
-            ay = vy - d * math.sin(heads[i])
-            lim = arc_limits_for(R) if arc_limits_for else limits
-            candidate = sg.arc(ax, ay, heads[i], math.copysign(1.0 / R, theta), R * abs(theta),
-                               lim)
-            if arc_ok(candidate):
-                cut[i], arcs[i] = d, candidate
+            for R in _radii(min(r_max, min(room_in, room_out) / half_tan), r_min):
+                d = R * half_tan
+                ax = vx - d * math.cos(heads[i])
+                ay = vy - d * math.sin(heads[i])
+                lim = arc_limits_for(R) if arc_limits_for else limits
+                candidate = sg.arc(ax, ay, heads[i], math.copysign(1.0 / R, theta),
+                                   R * abs(theta), lim)
+                if arc_ok(candidate):
+                    cut[i], arcs[i] = d, candidate
+                    break
         for i in range(n_legs):
             turn_to(heads[i])
             # the line ends where the next arc starts (or at the vertex)

@@ -64,6 +64,32 @@ def test_fitting_arcs_spins_and_goal_heading():
     assert [s.seg_type for s in tight] == [SegType.LINE, SegType.SPIN_IN_PLACE, SegType.LINE]
 
 
+def test_a_corner_takes_the_widest_arc_its_lines_and_the_clearance_check_allow():
+    """A wider arc is driven faster (v² = a_lat·R): a corner takes the widest radius up to
+    the cap that its lines leave room for, halved until the clearance check accepts it."""
+    from optctl.control.speed_plan import Limits, plan
+
+    lim = sg.SegmentLimits(1.0, 1.0, 0.5, 0.5)
+    corner = np.array([[0, 0], [3, 0], [3, 3]])
+
+    def radii(segs):
+        return [round(1 / abs(s.curvature), 6) for s in segs if s.seg_type == SegType.ARC]
+
+    tight = fit_segments(corner, 0.0, None, lim, 0.5)
+    wide = fit_segments(corner, 0.0, None, lim, 0.5, max_turn_radius_m=1.6)
+    assert radii(tight) == [0.5] and radii(wide) == [1.6]
+    limits = Limits.from_robot(RobotProfile(max_lateral_accel_mps2=0.6))
+    assert plan(list(wide), limits).time_s() < plan(list(tight), limits).time_s() - 0.3
+    # the room the lines leave caps it: 1 m each side of a right angle, a 1 m radius
+    short = fit_segments(np.array([[0, 0], [1, 0], [1, 1]]), 0.0, None, lim, 0.5,
+                         max_turn_radius_m=1.6)
+    assert radii(short) == [1.0]
+    # the clearance check refuses radii over 0.7 m: 1.6, then 0.8, then 0.5 (the minimum)
+    checked = fit_segments(corner, 0.0, None, lim, 0.5,
+                           lambda arc: 1 / abs(arc.curvature) <= 0.7, max_turn_radius_m=1.6)
+    assert radii(checked) == [0.5]
+
+
 def test_planner_path_is_valid_and_meets_heading():
     occ = room()
     occ[40:160, 98:102] = True
@@ -156,13 +182,15 @@ def test_unreachable_goal_gives_partial_path_and_boundary_following():
     segs = sg.from_path_list(paths[-1])
     planner = node.core
     assert math.isinf(planner.first_blocked_m(grid, segs))
-    # the path reaches the box wall (nearest reachable point) and then follows it
+    # the path reaches the box wall (nearest reachable point) and then follows it: the
+    # wall is 1 m from the goal, the walk the spin margin from its C-space (the arc that
+    # joins the two rounds that corner by a few centimetres)
     poses, _ = sg.sample_path(segs, RES / 2)
     d_goal = np.hypot(poses[:, 0] - 8.5, poses[:, 1] - 5.0)
     k = int(np.argmin(d_goal))
     free_dist = ndimage.distance_transform_edt(grid.cells < 100) * RES
     near = free_dist[(poses[k:, 1] / RES).astype(int), (poses[k:, 0] / RES).astype(int)]
-    assert d_goal[k] < 2.0 and k < len(poses) - 10
+    assert d_goal[k] < 2.2 and k < len(poses) - 10
     # the walk follows the box at the clearance where the footprint can spin anywhere
     spin_margin = node.core.margins(grid)[-1]
     assert spin_margin - RES <= near.min() and near.max() <= spin_margin + 4 * RES
@@ -369,14 +397,16 @@ def _door_world() -> np.ndarray:
     return occ
 
 
-def test_robot_lines_up_before_a_door_it_cannot_turn_in():
+@pytest.mark.parametrize("min_turn_radius_m, how", [(0.5, "kept"), (0.0, "heading lattice")])
+def test_robot_lines_up_before_a_door_it_cannot_turn_in(min_turn_radius_m, how):
     """Driving along the wall toward the door, the centre path turns at the door post,
-    where the 1 m long footprint cannot; the heading lattice turns it where there is room."""
+    where the 1 m long footprint cannot spin: a wide arc turns it before the post, and
+    with spins only the heading lattice turns it where there is room."""
     occ = _door_world()
     grid = cspace(occ)
-    planner = GridPlanner(PlannerParams(), PROFILE)
+    planner = GridPlanner(PlannerParams(min_turn_radius_m=min_turn_radius_m), PROFILE)
     result = planner.plan(grid, (4.2, 2.5, math.pi / 2), [Goal(7.0, 5.0)])
-    assert result.state == "ok" and "heading lattice" in result.detail
+    assert result.state == "ok" and how in result.detail
     segs = sg.validate(result.segments)
     assert math.isinf(planner.first_blocked_m(grid, segs))
     assert swept_contacts(occ, segs, PROFILE.footprint) == 0
@@ -452,6 +482,8 @@ def test_a_robot_left_behind_gets_a_path_from_where_it_is():
     first = sg.from_path_list(paths[-1])[0]
     assert (first.ref_x, first.ref_y) == pytest.approx((1.5, 4.8))
     assert sg.start_pose(first)[2] == pytest.approx(0.3)
+    # it says so: the crawler starts it where the robot is, not near the old desired pose
+    assert paths[-1].from_robot and not paths[0].from_robot
 
 
 def test_a_robot_behind_a_desired_pose_gone_into_an_obstacle_plans_from_where_it_is():
@@ -474,3 +506,4 @@ def test_a_robot_behind_a_desired_pose_gone_into_an_obstacle_plans_from_where_it
     assert len(paths) == 2 and statuses[-1].state == "ok"
     first = sg.from_path_list(paths[-1])[0]
     assert (first.ref_x, first.ref_y) == pytest.approx((1.5, 4.8))
+    assert paths[-1].from_robot
