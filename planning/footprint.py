@@ -222,11 +222,13 @@ class FootprintPolicy:
                               grid.resolution_m, poses, forward, perimeter, front, polygon,
                               disk, first_only, from_robot)
 
-    def fitting_level(self, grid: CSpaceGrid, pose) -> int | None:
-        """The most padding of the ladder whose whole footprint fits at ``pose`` (0: the
-        full padding), or None when even the bare body touches."""
+    def fitting_level(self, grid: CSpaceGrid, poses) -> int | None:
+        """The most padding of the ladder whose whole footprint fits at ``poses`` (one
+        pose, or (N, 3) all of them; 0: the full padding), or None when even the bare body
+        touches."""
+        poses = np.ascontiguousarray(np.atleast_2d(np.asarray(poses, dtype=float))[:, :3])
         for level in range(len(self._bodies)):
-            if not self.body_hits(grid, np.asarray(pose, dtype=float)[None, :3], level)[0]:
+            if not self.body_hits(grid, poses, level, first_only=True).any():
                 return level
         return None
 
@@ -236,8 +238,9 @@ class FootprintPolicy:
         obstacle? (See :meth:`body_hits` for the poses and ``forward``.)
 
         ``from_robot`` says the motion starts where the robot is, and brings in the escape
-        rule where the padded footprint already touches there (a map update, or the
-        estimate moved): the padding cannot be kept, but the robot may not get closer. For
+        rule where the padded footprint already touches there, or in the spin the motion
+        begins with (a map update, or the estimate moved): the padding cannot be kept, but
+        the robot may not get closer. For
         the first ``escape_m`` of the motion the footprint with the most padding that fits
         at the start must fit; if even the bare body touches, the motion is blocked where it
         is, unless the policy lets a touching robot leave (``touching_may_leave``, the
@@ -249,12 +252,17 @@ class FootprintPolicy:
         forward = (np.zeros(len(poses), dtype=bool) if forward is None
                    else np.ascontiguousarray(forward, bool))
         out = self.body_hits(grid, poses, 0, first_only, forward, from_robot)
-        if not (from_robot and len(out) and out[0] and len(self._bodies) > 1):
+        if not (from_robot and len(out) and len(self._bodies) > 1):
             return out
         travelled = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poses[:, :2],
                                                                        axis=0).T))])
+        # where the robot is: its pose and the spin the motion may begin with there (a
+        # padded body that fits only at the one heading it stands at must still turn)
+        pivot = int(np.searchsorted(travelled, 1e-9, side="right"))
+        if not out[:pivot].any():
+            return out
         n = int(np.searchsorted(travelled, self.escape_m, side="right"))
-        level = self.fitting_level(grid, poses[0])
+        level = self.fitting_level(grid, poses[:pivot])
         out = np.zeros(len(poses), dtype=bool)
         if level is not None:
             out[:n] = self.body_hits(grid, poses[:n], level, first_only, forward[:n], True)

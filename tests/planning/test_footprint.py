@@ -65,6 +65,23 @@ def test_inside_the_padding_the_robot_may_leave_but_not_get_closer():
     assert len(bare.ladder) == 1 and not bare.hits(grid, np.array([start]))[0]
 
 
+def test_a_padded_body_that_fits_only_at_its_own_heading_may_still_turn_away():
+    """Beside a wall with the padding 4 cm clear, every turn swings a rear corner's padding
+    into it: the turn the motion begins with comes under the escape rule, as a start
+    inside the padding does, so the robot is not stuck where its bare body has room."""
+    grid = wall_grid()
+    policy = FootprintPolicy(PROFILE, FootprintPolicyParams(padding_steps=4))
+    pad = PROFILE.footprint_padding_m
+    start = (3.0, 5.0 - HALF_WIDTH - pad - 0.04, 0.0)
+    assert not policy.hits(grid, np.array([start]))[0]  # it fits where it stands
+    away = sg.concatenate((sg.spin(*start, -0.3, LIMITS),), line((*start[:2], -0.3), 2.0))
+    assert policy.blocked_at(grid, away)[0].any()  # the padded body meets the wall ...
+    assert math.isinf(policy.first_blocked_m(grid, away))  # ... but from the robot: free
+    # a turn that would take the bare body into the wall stays blocked where it is
+    into = sg.concatenate((sg.spin(*start, 0.8, LIMITS),), line((*start[:2], 0.8), 2.0))
+    assert policy.first_blocked_m(grid, into) == 0.0
+
+
 def test_a_robot_whose_bare_body_touches_may_only_get_clear():
     grid = wall_grid()
     policy = FootprintPolicy(PROFILE, touching_may_leave=True)  # the guard's
