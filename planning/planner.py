@@ -37,6 +37,10 @@ from planning.footprint import FootprintPolicy
 from planning.grid_search import GridSearch, line_cost
 from planning.lattice import LatticeSearch, corners, shortcut
 
+#: the heading lattice searches the centre path's bounding box this much wider each side
+LATTICE_WINDOW_M = 3.0
+WINDOW_BLOCK = 32
+
 
 @dataclass(frozen=True)
 class PlannerParams:
@@ -65,6 +69,9 @@ class PlannerParams:
     lattice_resolution_m: float = param(0.1, lo=0.005, hi=1.0,
                                         doc="cell of the heading lattice searched where "
                                             "the footprint must turn in a tight place")
+    lattice_fallback: bool = param(True, doc="where the footprint collides on every centre "
+                                             "path, search the heading lattice (off: "
+                                             "report partial instead)")
     blocked_patience_s: float = param(1.0, lo=0.0, hi=60.0,
                                       doc="a map that blocks a path planned less than 5 s "
                                           "ago further ahead than the robot needs to brake "
@@ -121,6 +128,7 @@ class GridPlanner:
         #: whether the body fits (default: the shipped footprint policy)
         self.policy = policy if policy is not None else FootprintPolicy(profile)
         self._clear: tuple[CSpaceGrid, np.ndarray] | None = None
+        self._window: tuple | None = None  # the lattice's window of the last map
         self.lattice = LatticeSearch(self.policy, profile.max_speed_mps,
                                      profile.max_spin_radps,
                                      resolution_m=params.lattice_resolution_m)
@@ -257,18 +265,20 @@ class GridPlanner:
             if not result.reached:
                 plan_margins = [m for m in plan_margins if m == 0.0]
                 continue
-            reached_any = True
+            reached_any, centre = True, result.waypoints
             points = result.waypoints * res + (grid.origin_x, grid.origin_y)
             segs = sg.concatenate(prefix, self._fit(grid, wm, points, start[2], goal.psi))
             if not math.isfinite(self.first_blocked_m(grid, segs)):
                 how = f"kept {margin:.2f} m off the C-space obstacles" if margin > 0 else ""
                 return _found(segs, how, goal, moved)
-        if reached_any:  # the centre fits through: find where the footprint can turn
-            found = self._lattice_plan(grid, w, start, target, goal, prefix)
+        if reached_any and self.params.lattice_fallback:
+            # the centre fits through: find where the footprint can turn
+            found = self._lattice_plan(grid, w, start, target, goal, prefix, centre)
             if found is not None:
                 return found
         why = ("the footprint collides on every way the robot's centre could take (margins "
-               f"{', '.join(f'{m:.2f}' for m in tried)} m, and the heading lattice)"
+               f"{', '.join(f'{m:.2f}' for m in tried)} m"
+               + (", and the heading lattice)" if self.params.lattice_fallback else ")")
                ) if reached_any else "no path to the goal in the map"
         points = result.waypoints * res + (grid.origin_x, grid.origin_y)
         # no path: go to the reachable pose nearest the goal, then follow the boundary, both
@@ -304,11 +314,37 @@ class GridPlanner:
                           f"goal then {len(walk) - 1} cells of boundary following", goal,
                           estimated_time_s(segs))
 
-    def _lattice_plan(self, grid, w, start, target, goal: Goal, prefix) -> PlanResult | None:
-        """A path found on the heading lattice, pulled straight with the footprint check."""
+    def _lattice_window(self, grid: CSpaceGrid, w: np.ndarray, cells: np.ndarray
+                        ) -> tuple[CSpaceGrid, np.ndarray]:
+        """The map and step weights around ``cells`` (a centre path, cell units), with
+        ``LATTICE_WINDOW_M`` to spare on every side: the lattice's masks and search cost in
+        proportion to the area around the way, not the whole map. The window snaps to
+        blocks of ``WINDOW_BLOCK`` cells, so the replans of one map share it (and its
+        masks)."""
+        rows, cols = w.shape
+        pad = LATTICE_WINDOW_M / grid.resolution_m
+        (c0, r0), (c1, r1) = cells.min(axis=0) - pad, cells.max(axis=0) + pad
+        r0, c0 = (max(0, int(v) // WINDOW_BLOCK * WINDOW_BLOCK) for v in (r0, c0))
+        r1 = min(rows, -(-int(r1 + 1) // WINDOW_BLOCK) * WINDOW_BLOCK)
+        c1 = min(cols, -(-int(c1 + 1) // WINDOW_BLOCK) * WINDOW_BLOCK)
+        key = (r0, r1, c0, c1)
+        if self._window is None or self._window[0] is not grid or self._window[1] != key:
+            res = grid.resolution_m
+            crop = CSpaceGrid(grid.stamp, res, grid.origin_x + c0 * res,
+                              grid.origin_y + r0 * res, grid.cells[r0:r1, c0:c1], grid.source)
+            self._window = (grid, key, crop, w[r0:r1, c0:c1])
+        return self._window[2], self._window[3]
+
+    def _lattice_plan(self, grid, w, start, target, goal: Goal, prefix, centre: np.ndarray
+                      ) -> PlanResult | None:
+        """A path found on the heading lattice near the centre path ``centre`` (cells),
+        pulled straight with the footprint check."""
         res = grid.resolution_m
         goal_xy = (target[0] * res + grid.origin_x, target[1] * res + grid.origin_y)
-        poses = self.lattice.search(grid, w, start, goal_xy)
+        ends = np.array([((start[0] - grid.origin_x) / res, (start[1] - grid.origin_y) / res),
+                         target])
+        poses = self.lattice.search(*self._lattice_window(grid, w, np.vstack([centre, ends])),
+                                    start, goal_xy)
         if poses is None:
             return None
 
@@ -354,7 +390,8 @@ class GridPlanner:
                               p.max_wheel_speed_mps, p.track_width_m)
 
         segs = fit_segments(points, start_psi, goal_psi, self.limits,
-                            self.params.min_turn_radius_m if arcs else 0.0, arc_ok, arc_lim)
+                            self.params.min_turn_radius_m if arcs else 0.0, arc_ok, arc_lim,
+                            max_turn_radius_m=p.max_speed_mps ** 2 / p.max_lateral_accel_mps2)
         if self.params.cost_weight <= 0 or self.params.slow_speed_factor >= 1.0:
             return segs
         out = []
@@ -539,7 +576,8 @@ class PathPlanner(Node):
         if reason is None:
             return
         grid = grid if grid is not None else self.fused_map()
-        if reason == "behind":  # the desired pose is out of the robot's reach: from the robot
+        from_robot = reason == "behind"
+        if from_robot:  # the desired pose is out of the robot's reach: from the robot
             start, prefix = (self.pose.x, self.pose.y, self.pose.psi), ()
         else:
             start, prefix = self._start_and_prefix(grid)
@@ -550,7 +588,7 @@ class PathPlanner(Node):
         if result.state == "start_blocked" and self._far_from_robot(start):
             # the desired pose ahead of a robot left behind is now inside an obstacle: that
             # start will not come free by waiting, the robot's own pose may do
-            start, prefix = (self.pose.x, self.pose.y, self.pose.psi), ()
+            start, prefix, from_robot = (self.pose.x, self.pose.y, self.pose.psi), (), True
             result = self.core.plan(grid, start, self.goal.alternatives, prefix)
         self.last_result = result
         if reason == "map" and self.path and result.state == "partial":
@@ -565,7 +603,7 @@ class PathPlanner(Node):
             self.path = result.segments
             self.path_id += 1
             self.path_out.publish(sg.to_path_list(self.path, now, self.path_id,
-                                                  self.goal.goal_id))
+                                                  self.goal.goal_id, from_robot))
         elif reason != "map" and self.path:
             # no way to the goal: stop (brake along what is being executed, then hold),
             # rather than keep driving the old path; retries follow on map updates
@@ -573,7 +611,8 @@ class PathPlanner(Node):
             limits = sg.SegmentLimits.from_profile(self.profile)
             self.path_id += 1
             self.path_out.publish(sg.to_path_list((*prefix, sg.spin(x, y, psi, 0.0, limits)),
-                                                  now, self.path_id, self.goal.goal_id))
+                                                  now, self.path_id, self.goal.goal_id,
+                                                  from_robot))
             self.path = ()
         self._status(now, result.state, result.detail)
 

@@ -255,8 +255,9 @@ def concatenate(*parts: Iterable[PathSegment]) -> tuple[PathSegment, ...]:
 
 
 def to_path_list(segments: Iterable[PathSegment], stamp: float, path_id: int,
-                 goal_id: int = 0) -> PathList:
-    return PathList(float(stamp), int(path_id), validate(segments), int(goal_id))
+                 goal_id: int = 0, from_robot: bool = False) -> PathList:
+    return PathList(float(stamp), int(path_id), validate(segments), int(goal_id),
+                    bool(from_robot))
 
 
 def accept(message: PathList) -> tuple[tuple[PathSegment, ...] | None, str, str]:

@@ -4,7 +4,9 @@ Newman's crawler: lsegDes grows by speedNominal·dt; past a segment's end the le
 on into the next segment; the desired pose comes straight from the distance along the
 segment (:func:`planning.segments.pose_at`), so there is no integration drift; at the path's
 end it holds the final pose. A path that replaces the current one mid-segment is entered at
-its point nearest the current desired pose, so the desired state never jumps.
+its point nearest the current desired pose, so the desired state never jumps; one the
+planner made from the robot's pose (``PathList.from_robot``: the robot was held back out of
+the desired pose's reach) is entered at its start, where the robot is.
 
 Leftover distance is carried between lines and arcs (both metres); into or out of a spin
 (radians) it is dropped, since the speed profile comes to rest there and any leftover is
@@ -47,12 +49,14 @@ class Crawler:
         self.lseg = 0.0
         self.done = True
 
-    def set_path(self, segments: Sequence[PathSegment], path_id: int) -> None:
-        """Follow ``segments`` from the point nearest the current desired pose (or start)."""
+    def set_path(self, segments: Sequence[PathSegment], path_id: int,
+                 from_start: bool = False) -> None:
+        """Follow ``segments`` from the point nearest the current desired pose, or from
+        their start (the first path, or ``from_start``: one planned from the robot)."""
         segments = tuple(segments)
         if not segments:
             raise ValueError("an empty path cannot be followed")
-        if self.segments:
+        if self.segments and not from_start:
             x, y, psi = self.pose()
             self.seg_index, self.lseg = geometry.nearest_location(segments, x, y, psi)
         else:
@@ -154,4 +158,4 @@ class PathCrawler(Node):
             self.rejected[reason] += 1
             self.last_error = why
             return
-        self.core.set_path(segments, message.path_id)
+        self.core.set_path(segments, message.path_id, from_start=message.from_robot)

@@ -341,12 +341,17 @@ class PathSegment:
 
 @dataclass(frozen=True, slots=True)
 class PathList:
-    """``path_list``: the planner's segment list; ``path_id`` changes with every new plan."""
+    """``path_list``: the planner's segment list; ``path_id`` changes with every new plan.
+
+    ``from_robot``: the path starts where the robot is (planned from its pose, the desired
+    pose having run out of its reach), so the crawler enters it at its start, not at the
+    point nearest the old desired pose."""
 
     stamp: float
     path_id: UInt32
     segments: tuple[PathSegment, ...]
     goal_id: UInt32 = 0
+    from_robot: bool = False
 
 
 @dataclass(frozen=True, slots=True)

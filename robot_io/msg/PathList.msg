@@ -3,3 +3,4 @@ std_msgs/Header header
 uint32 path_id
 optctl_msgs/PathSegment[] segments
 uint32 goal_id
+bool from_robot

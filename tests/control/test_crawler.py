@@ -65,6 +65,19 @@ def test_stop_a_hair_short_snaps_to_next_segment():
     assert (crawler.seg_index, crawler.lseg) == (1, 0.0)
 
 
+def test_a_path_planned_from_the_robot_is_entered_at_its_start():
+    """The robot was held 0.6 m back while the desired pose went on; the planner's path
+    from the robot passes right by that desired pose, but the crawler must start it where
+    the robot is, or the robot stays out of reach for good."""
+    crawler = Crawler()
+    crawler.set_path(path(), 1)
+    crawler.advance(0.6, 1.0)
+    from_robot = (sg.line(0.0, 0.01, 0.0, 5.0, LIM),)
+    crawler.set_path(from_robot, 2, from_start=True)
+    assert (crawler.seg_index, crawler.lseg) == (0, 0.0)
+    assert crawler.pose()[:2] == pytest.approx((0.0, 0.01))
+
+
 def test_replacement_mid_segment_continues_without_jump():
     crawler = Crawler()
     crawler.set_path(path(), 1)
