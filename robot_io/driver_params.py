@@ -19,7 +19,9 @@ class DriversParams:
     gps: str = param("sim", choices=("sim", "replay", "hardware", "none"))
     odometry: str = param("sim", choices=("sim", "replay", "hardware", "none"))
     sonar: str = param("sim", choices=("sim", "none"))
-    camera: str = param("none", choices=("replay", "none"))
+    camera: str = param("sim", choices=("sim", "replay", "none"),
+                        doc="sim: the simulator's camera, in a simulated run; none: no "
+                            "camera frames from this process (a robot without a camera)")
     replay_log: str = param("", doc="laser/odometry log for replay (URG-04LX .dat, CARMEN)")
     replay_format: str = param("auto", choices=("auto", "urg04lx", "carmen"),
                                doc="auto: from the file extension")

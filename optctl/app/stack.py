@@ -15,6 +15,7 @@ from optctl.app.monitor import RunMonitor
 from optctl.app.optimum import optimal_time_s
 from optctl.app.registry import STACK_NODES, Config, RunContext, build_node, mission_of
 from optctl.core.bus import Bus
+from optctl.core.config import dump
 from optctl.core.errors import UserError
 from optctl.core.executors import RealTimeExecutor, SimExecutor
 from optctl.core.node import Node
@@ -105,7 +106,7 @@ def build_stack(config: Config, world, goals: Sequence, start, options: StackOpt
     for node in drivers:
         executor.add(node)
     # the camera runs wherever the simulator does (its mapper may be in another process)
-    if simulation is not None and options.vision:
+    if simulation is not None and options.vision and config.drivers.camera == "sim":
         camera = replace(config.camera, rate_hz=config.sim.camera_rate_hz)
         executor.add(SimCamera(camera, config.robot, world, simulation.robot,
                                seed=options.seed))
@@ -119,7 +120,8 @@ def build_stack(config: Config, world, goals: Sequence, start, options: StackOpt
                                exclude=options.record_exclude,
                                compression=options.record_compression,
                                full_maps=options.record_full_maps,
-                               clock="wall" if realtime else "simulated").attach(bus)
+                               clock="wall" if realtime else "simulated",
+                               config_yaml=dump(config)).attach(bus)
         stack.closers.append(recorder.close)
         stack.outputs.append(options.record)
     if options.foxglove:
