@@ -223,6 +223,10 @@ def diff_tiles(old: np.ndarray, new: np.ndarray, stamp: float, block: int = DIFF
     return tiles
 
 
+#: the metadata key of the run's configuration
+CONFIG_KEY = "optctl.config"
+
+
 class BagRecorder:
     """Writes every message published on a bus (or the chosen topics) to a bag folder."""
 
@@ -230,7 +234,7 @@ class BagRecorder:
                  overwrite: bool = False, compress_images: bool = True, *,
                  include: Sequence[str] = (), exclude: Sequence[str] = (),
                  compression: str = "zstd", full_maps: bool = False,
-                 clock: str = "simulated"):
+                 clock: str = "simulated", config_yaml: str | None = None):
         """Images go to ``<topic>/compressed`` as sensor_msgs/CompressedImage unless
         ``compress_images`` is False (raw frames are ~1 MB each: most of a bag).
 
@@ -238,7 +242,9 @@ class BagRecorder:
         (:class:`TopicFilter`). ``compression``: of the MCAP chunks (zstd, lz4, none).
         ``full_maps``: every full C-space grid, not keyframes and tiles (module docstring).
         ``clock``: what the stamps count, for ``bag info`` ("simulated": simulated seconds
-        since the run started; "wall": wall-clock seconds since the run started)."""
+        since the run started; "wall": wall-clock seconds since the run started).
+        ``config_yaml``: the run's whole configuration, kept in the bag's metadata
+        (``optctl.config``) so a report draws the limits the run had."""
         self.path = Path(path)
         if compression not in COMPRESSIONS:
             raise UserError(f"compression {compression!r}: choose one of "
@@ -256,6 +262,8 @@ class BagRecorder:
         self._writer.set_custom_data("optctl.recorded_at", datetime.now(UTC).isoformat(
             timespec="seconds"))
         self._writer.set_custom_data("optctl.maps", "full" if full_maps else "keyframes")
+        if config_yaml is not None:
+            self._writer.set_custom_data(CONFIG_KEY, config_yaml)
         self._writer.open()
         self.compression = set_chunk_compression(self._writer, compression)
         self._connections: dict[tuple[str, str], Any] = {}
@@ -475,6 +483,25 @@ def _chunk_compressions(file: Path) -> list[str]:
     return sorted(names)
 
 
+def _custom_data(folder: Path) -> dict:
+    """What the recorder noted in ``metadata.yaml`` (rosbag2's ``custom_data``)."""
+    metadata = folder / "metadata.yaml"
+    if not metadata.is_file():
+        return {}
+    info = (yaml.safe_load(metadata.read_text()) or {}).get("rosbag2_bagfile_information", {})
+    return info.get("custom_data") or {}
+
+
+def recorded_config(path: str | Path) -> str | None:
+    """The configuration YAML the run that wrote the bag had (None: not recorded, e.g. a
+    bag of another recorder, or one whose metadata was lost and rebuilt)."""
+    path = Path(path)
+    try:
+        return _custom_data(path if path.is_dir() else path.parent).get(CONFIG_KEY)
+    except (OSError, yaml.YAMLError):
+        return None
+
+
 def bag_summary(path: str | Path) -> dict:
     """What ``ros2 bag info`` says of a closed bag, from its index and metadata (nothing
     decoded): message counts, types and serialization formats per topic, the time span,
@@ -496,12 +523,7 @@ def bag_summary(path: str | Path) -> dict:
         folder = path if path.is_dir() else path.parent
         files = sorted(folder.glob("*.mcap")) if path.is_dir() else [path]
         compression = [c for f in files for c in _chunk_compressions(f)]
-        metadata = folder / "metadata.yaml"
-        custom = {}
-        if metadata.is_file():
-            info = (yaml.safe_load(metadata.read_text()) or {}).get("rosbag2_bagfile_information",
-                                                                    {})
-            custom = info.get("custom_data") or {}
+        custom = _custom_data(folder)
     except Exception as problem:
         raise FormatError(f"cannot open bag: {problem}", str(path)) from None
     if count == 0:

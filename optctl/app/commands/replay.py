@@ -16,6 +16,7 @@ import numpy as np
 
 from optctl.app.registry import load_config
 from optctl.app.stack import STACK_NODES, build_node
+from optctl.core.config import dump
 from optctl.core.errors import UserError
 from optctl.core.executors import SimExecutor
 from optctl.core.messages import CSpaceGrid
@@ -77,7 +78,8 @@ def main(args) -> int:
             last[topic] = message
 
     executor.bus.tap(keep)
-    recorder = BagRecorder(args.record).attach(executor.bus) if args.record else None
+    recorder = (BagRecorder(args.record, config_yaml=dump(config)).attach(executor.bus)
+                if args.record else None)
     try:
         executor.run_until(recorded["end_s"] + 1.0, until=lambda: player.done)
         executor.run_for(1.0)  # let the nodes finish the last inputs (maps publish late)

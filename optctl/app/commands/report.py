@@ -12,19 +12,21 @@ from pathlib import Path
 
 import numpy as np
 
-from optctl.app.registry import load_config
+from optctl.app.registry import Config, load_config
 from optctl.core import messages as m
+from optctl.core.config import load_text
 from optctl.core.messages import SegType
 from optctl.core.output import FIGURE_SUFFIXES, emit, output_file, table
 from planning.segments import sample
-from robot_io.recording import UPDATES_SUFFIX, MapReplica, live_messages
+from robot_io.recording import UPDATES_SUFFIX, MapReplica, live_messages, recorded_config
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("bag", help="a rosbag2 folder written by `optctl run --record`")
     parser.add_argument("--out", help="PNG (or .svg, .pdf) to write (default: "
                         "BAG/report.png)")
-    parser.add_argument("--config", help="YAML configuration whose limits to draw")
+    parser.add_argument("--config", help="YAML configuration whose limits to draw (default: "
+                        "the configuration the run recorded in the bag)")
     parser.add_argument("--json", action="store_true")
 
 
@@ -153,13 +155,24 @@ def report_text(figures: dict) -> str:
     return text + "\nwrote: " + ", ".join(figures["outputs"])
 
 
+def run_limits(bag: str, config_file: str | None):
+    """The robot whose limits to draw and where they come from: ``--config``, else the
+    configuration the run recorded, else the defaults (a bag that records none)."""
+    if config_file:
+        return load_config(config_file).robot, config_file
+    text = recorded_config(bag)
+    if text is None:
+        return Config().robot, "defaults (the bag records no configuration)"
+    return load_text(text, Config, f"{bag} (recorded configuration)").robot, "the run"
+
+
 def main(args) -> int:
     out = output_file(args.out, "--out", FIGURE_SUFFIXES) if args.out else \
         Path(args.bag) / "report.png"
-    profile = load_config(args.config).robot
+    profile, limits_from = run_limits(args.bag, args.config)
     data = collect(args.bag)
     draw(data, profile, out)
-    figures = {"bag": str(args.bag), "plans": len(data["paths"]),
+    figures = {"bag": str(args.bag), "limits_from": limits_from, "plans": len(data["paths"]),
                "trajectory_points": len(data["truth"] or data["pose"]),
                "commands": len(data["cmd"]), "messages": data["counts"], "outputs": [str(out)]}
     emit(figures, args.json, text=report_text(figures))
