@@ -82,10 +82,14 @@ class LidarMapper:
         self.grid, self.cspace = build_grid(params.grid, lidar_model(params), robot, center)
         self.bad_beams = 0
         self.scans = 0
+        #: world box (x_min, y_min, x_max, y_max) the last integrated scan could change, for
+        #: whatever derives from the grid (the scan matcher's likelihood field)
+        self.changed_box: tuple[float, float, float, float] | None = None
 
     def integrate(self, scan: LaserScan, pose: tuple[float, float, float]) -> str | None:
         """Add one scan taken with the robot at ``pose``; returns a rejection reason or None.
         (A log that gives the laser's own pose goes with a zero ``lidar_mount``.)"""
+        self.changed_box = None
         reason = check_geometry(scan, self.params.expected_beams)
         if reason:
             return reason
@@ -107,8 +111,9 @@ class LidarMapper:
         angles = syaw + scan.angle_min + scan.angle_increment * np.nonzero(use)[0]
         ex = sx + length * np.cos(angles)
         ey = sy + length * np.sin(angles)
-        self.grid.ensure_contains(min(ex.min(), sx), min(ey.min(), sy), max(ex.max(), sx),
-                                  max(ey.max(), sy), p.grid.growth_margin_m)
+        self.changed_box = (min(ex.min(), sx), min(ey.min(), sy), max(ex.max(), sx),
+                            max(ey.max(), sy))
+        self.grid.ensure_contains(*self.changed_box, p.grid.growth_margin_m)
         self.grid.integrate(sx, sy, ex, ey, hit[use])
         self.scans += 1
         return None

@@ -1,5 +1,6 @@
-"""Plane geometry every layer shares: angle wrap, 2-D rigid transforms, a sensor's pose in
-the world from the robot's pose and its :class:`~optctl.core.robot.MountPose`, polygon helpers.
+"""Plane geometry every layer shares: angle wrap, 2-D rigid transforms (composition, relative
+poses, the least-squares fit of two point sets), a sensor's pose in the world from the robot's
+pose and its :class:`~optctl.core.robot.MountPose`, polygon helpers.
 
 Poses are (x, y, psi): metres in the parent frame and yaw counter-clockwise from +x
 (REP-103). The functions are plain Python on floats (numba compiles the scalar ones where a
@@ -44,6 +45,36 @@ def points_to_world(points: np.ndarray, pose: tuple[float, float, float]) -> np.
     c, s = math.cos(psi), math.sin(psi)
     return np.column_stack([x + c * points[:, 0] - s * points[:, 1],
                             y + s * points[:, 0] + c * points[:, 1]])
+
+
+def compose_poses(a: tuple[float, float, float],
+                  b: tuple[float, float, float]) -> tuple[float, float, float]:
+    """``a ⊕ b``: the pose ``b``, given in the frame of ``a``, in ``a``'s parent frame; the
+    yaw is wrapped."""
+    x, y = to_world(a[0], a[1], a[2], b[0], b[1])
+    return x, y, wrap_angle(float(a[2] + b[2]))
+
+
+def relative_pose(a: tuple[float, float, float],
+                  b: tuple[float, float, float]) -> tuple[float, float, float]:
+    """``a⁻¹ ⊕ b``: the pose ``b`` in the frame of ``a`` (an odometry increment when both are
+    odometry poses), so that ``compose_poses(a, relative_pose(a, b)) == b``."""
+    x, y = to_local(a[0], a[1], a[2], b[0], b[1])
+    return x, y, wrap_angle(float(b[2] - a[2]))
+
+
+def fit_rigid_2d(points: np.ndarray, targets: np.ndarray) -> tuple[float, float, float]:
+    """The rotation and translation (tx, ty, yaw) that bring ``points`` (N, 2) closest to
+    ``targets`` (N, 2) in the least-squares sense, in closed form (Umeyama / Horn in 2-D,
+    no scale): ``points_to_world(points, (tx, ty, yaw))`` is the fitted set."""
+    p_mean, q_mean = points.mean(axis=0), targets.mean(axis=0)
+    p, q = points - p_mean, targets - q_mean
+    yaw = math.atan2(float(np.sum(p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0])),
+                     float(np.sum(p[:, 0] * q[:, 0] + p[:, 1] * q[:, 1])))
+    c, s = math.cos(yaw), math.sin(yaw)
+    tx = float(q_mean[0] - (c * p_mean[0] - s * p_mean[1]))
+    ty = float(q_mean[1] - (s * p_mean[0] + c * p_mean[1]))
+    return tx, ty, yaw
 
 
 def sensor_pose(x: float, y: float, psi: float, mount) -> tuple[float, float, float]:

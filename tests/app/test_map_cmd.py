@@ -41,9 +41,9 @@ def test_freiburg_subset_and_live_defaults(shared_data):
     args = argparse.Namespace(max_range=None)
     scans = list(map_cmd.carmen_scans(str(log), args, []))[:1500]
     assert len(scans[0][0].ranges) == 360 and scans[0][0].range_max == pytest.approx(81.9)
-    survey, held, used, _ = map_cmd.build_map(scans, 0.05)
+    survey, held, used, _, _ = map_cmd.build_map(scans, 0.05)
     ratio, n = map_cmd.endpoint_hit_ratio(survey, held)
-    live, held, _, _ = map_cmd.build_map(scans, 0.05, log_odds_miss=-0.4)
+    live, held, _, _, _ = map_cmd.build_map(scans, 0.05, log_odds_miss=-0.4)
     live_ratio, _ = map_cmd.endpoint_hit_ratio(live, held)
     print(f"freiburg-079, first 1500 scans: {ratio:.4f} survey, {live_ratio:.4f} with the live "
           f"mapper's miss of -0.4 ({n} endpoints)")

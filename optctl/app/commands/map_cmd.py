@@ -5,6 +5,17 @@ The map is built from every scan except every 10th; over the held-back scans,
 one cell (8-neighbourhood) of an occupied cell: a map that explains scans it never saw.
 ``scans_per_s`` is the integration rate (parsing excluded).
 
+With ``--localize`` the log's poses are odometry only: every scan is matched against the
+map built so far (:class:`~perception.scan_matcher.ScanMatcher`) around the pose predicted
+by the last localized pose and the odometry increment, ``localized_prev ⊕ (odom_prev⁻¹ ⊕
+odom_now)``, and integrated at the matched pose (at the prediction when the match is
+rejected); the held-back scans are localized the same way but not integrated, and judged
+at their localized poses. The readers give the laser's poses; as the laser is rigidly
+mounted, the increment of laser poses moves a localized laser pose exactly as the robot's
+increment moves the robot's, so no mount offset enters. ``--reference`` pairs the
+trajectory scan by scan with another log's poses and reports the absolute trajectory error
+(ATE) after the least-squares rigid alignment of the two.
+
 A log format is one function in ``FORMATS``: ``reader(path, args, problems)`` yields
 ``(LaserScan, (x, y, theta))`` with the laser's world pose, and appends one line per
 problem (skipped lines, with line numbers) to ``problems``.
@@ -22,10 +33,12 @@ import numpy as np
 from scipy import ndimage
 
 from optctl.core.errors import FormatError, UserError
+from optctl.core.geometry import compose_poses, fit_rigid_2d, points_to_world, relative_pose
 from optctl.core.output import emit, output_file
 from optctl.core.robot import MountPose, RobotProfile
 from perception.grid import GridParams
 from perception.lidar_mapper import LidarMapper, LidarMapperParams
+from perception.scan_matcher import LikelihoodField, ScanMatcher, ScanMatcherParams
 from robot_io.drivers import laser_log_format
 from robot_io.formats import urg
 from robot_io.formats.carmen import CarmenLog
@@ -90,12 +103,62 @@ def add_arguments(parser) -> None:
                         help="free-space update per beam (default %(default)s: a survey "
                              "map keeps what was seen; the live mapper's default is "
                              "lidar_mapper.log_odds_miss)")
+    parser.add_argument("--localize", action="store_true",
+                        help="the log's poses are odometry: correct each by matching its "
+                             "scan against the map built so far")
+    parser.add_argument("--reference", metavar="LOG2",
+                        help="compare the trajectory with LOG2's poses, scan by scan (same "
+                             "scans in the same order, e.g. a SLAM-corrected log): ate_rms_m")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
 
 
-def build_map(scans: list, resolution_m: float, log_odds_miss: float = SURVEY_MISS):
-    """Map from every scan but every 10th; returns the mapper, held-back scans and the
-    integration time in seconds."""
+class Localizer:
+    """Scan-to-map localization along a log's odometry (see the module's notes). It owns
+    the matcher and the likelihood field; the mapper owns the map and is fed the poses this
+    returns."""
+
+    def __init__(self, mapper: LidarMapper, params: ScanMatcherParams):
+        self.mapper = mapper
+        self.matcher = ScanMatcher(params)
+        self.field = LikelihoodField(mapper.grid, params.max_distance_m)
+        self.last: tuple | None = None  # (odometry pose, localized pose) of the last scan
+        self.poses: list[tuple[float, float, float]] = []
+        self.rejected: dict[str, int] = {}
+        self.match_s = self.field_s = 0.0
+
+    def locate(self, scan, odometry_pose) -> tuple[float, float, float]:
+        """The scan's localized pose (the prediction when the match is rejected)."""
+        predicted = odometry_pose if self.last is None else compose_poses(
+            self.last[1], relative_pose(self.last[0], odometry_pose))
+        start = time.perf_counter()
+        result = self.matcher.match(self.matcher.points(scan), predicted, self.field)
+        self.match_s += time.perf_counter() - start
+        if not result.accepted:
+            self.rejected[result.reason] = self.rejected.get(result.reason, 0) + 1
+        self.last = (odometry_pose, result.pose)
+        self.poses.append(result.pose)
+        return result.pose
+
+    def integrate(self, scan, pose) -> str | None:
+        """Integrate into the map, then bring the field up to date where the scan reached."""
+        reason = self.mapper.integrate(scan, pose)
+        start = time.perf_counter()
+        if self.mapper.changed_box is not None:
+            self.field.update(*self.mapper.changed_box)
+        self.field_s += time.perf_counter() - start
+        return reason
+
+    def figures(self) -> dict:
+        matches = len(self.poses)
+        return {"matches": matches, "matches_rejected": sum(self.rejected.values()),
+                "matches_rejected_by_reason": dict(sorted(self.rejected.items())),
+                "matches_per_s": matches / self.match_s if self.match_s > 0 else float("inf"),
+                "field_update_ms": 1e3 * self.field_s / max(1, self.mapper.scans)}
+
+
+def survey_mapper(scans: list, resolution_m: float,
+                  log_odds_miss: float = SURVEY_MISS) -> LidarMapper:
+    """The offline mapper, its grid sized to the log's poses."""
     poses = np.array([pose for _, pose in scans])
     lo, hi = poses[:, :2].min(axis=0), poses[:, :2].max(axis=0)
     # sized to the trajectory plus 10 m: the grid rarely has to grow while timed; every
@@ -105,15 +168,43 @@ def build_map(scans: list, resolution_m: float, log_odds_miss: float = SURVEY_MI
                                log_odds_miss=log_odds_miss,
                                max_range_m=max(float(s.range_max) for s, _ in scans))
     robot = dataclasses.replace(RobotProfile(), lidar_mount=MountPose())
-    mapper = LidarMapper(params, robot, center=tuple((lo + hi) / 2))
+    return LidarMapper(params, robot, center=tuple((lo + hi) / 2))
+
+
+def build_map(scans: list, resolution_m: float, log_odds_miss: float = SURVEY_MISS,
+              localizer_params: ScanMatcherParams | None = None):
+    """Map from every scan but every 10th; returns the mapper, the held-back scans (with
+    their localized poses when ``localizer_params`` is given), how many scans were
+    integrated, the integration time in seconds (matching excluded) and the
+    :class:`Localizer` (None without ``localizer_params``)."""
+    mapper = survey_mapper(scans, resolution_m, log_odds_miss)
+    localizer = Localizer(mapper, localizer_params) if localizer_params else None
     held, used = [], 0
     start = time.perf_counter()
-    for index, (scan, pose) in enumerate(scans):
+    for index, (scan, odometry_pose) in enumerate(scans):
+        pose = localizer.locate(scan, odometry_pose) if localizer else odometry_pose
         if index % HOLD_OUT_EVERY == HOLD_OUT_EVERY - 1:
             held.append((scan, pose))
-        elif mapper.integrate(scan, pose) is None:
+        elif (localizer or mapper).integrate(scan, pose) is None:
             used += 1
-    return mapper, held, used, time.perf_counter() - start
+    elapsed = time.perf_counter() - start
+    if localizer:
+        elapsed -= localizer.match_s + localizer.field_s
+    return mapper, held, used, elapsed, localizer
+
+
+def trajectory_error(poses: np.ndarray, reference: np.ndarray) -> dict:
+    """ATE: position errors of ``poses`` (N, 3) against ``reference`` (N, 3) after the
+    least-squares rigid alignment of the first onto the second."""
+    aligned = points_to_world(poses[:, :2], fit_rigid_2d(poses[:, :2], reference[:, :2]))
+    error = np.hypot(*(aligned - reference[:, :2]).T)
+    return {"ate_rms_m": float(np.sqrt(np.mean(error ** 2))), "ate_max_m": float(error.max())}
+
+
+def read_poses(path: str, args, problems: list[str]) -> np.ndarray:
+    """The poses (N, 3) of a log's scans, in order, its format told by its extension."""
+    reader = FORMATS[laser_log_format(path, "auto", setting="--reference")]
+    return np.array([pose for _, pose in reader(path, args, problems)])
 
 
 def endpoint_hit_ratio(mapper, scans: list) -> tuple[float, int]:
@@ -188,8 +279,21 @@ def main(args) -> int:
     parse_s = time.perf_counter() - start
     if not args.log_odds_miss <= 0:
         raise UserError(f"--log-odds-miss must be <= 0, got {args.log_odds_miss}")
-    mapper, held, used, integrate_s = build_map(scans, args.resolution, args.log_odds_miss)
+    reference = None
+    if getattr(args, "reference", None):
+        reference = read_poses(args.reference, args, problems)
+        if len(reference) != len(scans):
+            raise UserError(f"--reference: {Path(args.reference).name} has {len(reference)} "
+                            f"scans, {Path(args.log).name} {len(scans)}: the trajectories "
+                            "are paired scan by scan, so they must hold the same scans")
+    mapper, held, used, integrate_s, localizer = build_map(
+        scans, args.resolution, args.log_odds_miss,
+        ScanMatcherParams() if getattr(args, "localize", False) else None)
     ratio, endpoints = endpoint_hit_ratio(mapper, held)
+    extra = localizer.figures() if localizer else {}
+    if reference is not None:
+        poses = np.array(localizer.poses if localizer else [pose for _, pose in scans])
+        extra.update(reference=args.reference, **trajectory_error(poses, reference))
     start = time.perf_counter()
     mapper.cspace.full_refresh()
     inflate_ms = (time.perf_counter() - start) * 1e3
@@ -212,6 +316,7 @@ def main(args) -> int:
         "grid_cells": list(mapper.grid.shape),
         "bad_beams": mapper.bad_beams,
         "problems": problems,
+        **extra,
         **({"map_yaml": out, "map_image": str(Path(out).with_suffix(".pgm")),
             "map_size": [width, height]} if map_server
            else {"png": out, "png_size": [width, height]}),
