@@ -11,7 +11,9 @@ the distance to the nearest occupied cell (truncated at ``max_distance_m``); a r
    likelihood (``coarse_sigma_m``), so a prediction off by half a metre and 25° is found;
 2. the same search on a fine lattice (one cell, ``fine_step_rad``) around the best cell;
 3. Levenberg–Marquardt on the returns' distances (bilinear in the field, Cauchy-weighted),
-   the prediction entering as a prior of ``prior_sigma_m`` / ``prior_sigma_rad``.
+   the prediction entering as a prior: the caller's covariance of the prediction, or
+   :meth:`ScanMatcher.prior_covariance` of the odometry increment (an odometry error that
+   grows with the motion, as GMapping's ``srr``/``stt`` model it).
 
 The covariance is the inverse of the final normal matrix. Along a direction the scan
 cannot see (the axis of a featureless corridor) only the prior informs it: the pose stays
@@ -39,8 +41,9 @@ from optctl.core.geometry import points_to_world, wrap_angle
 from optctl.core.messages import LaserScan
 from perception.grid import LogOddsGrid
 
-#: entries per cell of the likelihood look-up tables of the correlative search
-LUT_PER_CELL = 16
+#: the correlative search reads distances quantised to this many levels (uint8) from 0 to
+#: ``max_distance_m``: one cache line holds 64 cells, and no float is converted per look-up
+LEVELS = 256
 
 
 @dataclass(frozen=True)
@@ -59,14 +62,17 @@ class ScanMatcherParams:
     coarse_sigma_m: float = param(0.15, lo=0.0, hi=5.0, open_lo=True,
                                   doc="likelihood width of the coarse search: wide enough "
                                       "that a return between two lattice poses still scores")
-    sigma_m: float = param(0.05, lo=0.0, hi=5.0, open_lo=True,
-                           doc="a return's distance noise (range noise plus map blur)")
+    sigma_m: float = param(0.1, lo=0.0, hi=5.0, open_lo=True,
+                           doc="a return's distance noise: range noise, map blur and the "
+                               "scan's own skew while the robot turns (0.05 m, a cell, "
+                               "drifted more on every log)")
     max_distance_m: float = param(0.5, lo=0.0, hi=10.0, open_lo=True,
                                   doc="distances are computed up to this (a return further "
                                       "from any wall is an outlier either way)")
-    point_spacing_m: float = param(0.1, lo=0.0, hi=5.0,
-                                   doc="one return per square this wide is used: the near "
-                                       "wall does not outweigh the rest of the room")
+    point_spacing_m: float = param(0.05, lo=0.0, hi=5.0,
+                                   doc="one return per square this wide is used (a map "
+                                       "cell): the near wall does not outweigh the rest of "
+                                       "the room")
     max_range_m: float = param(30.0, lo=0.1, hi=1000.0,
                                doc="returns further away are not matched: a 0.5° yaw error "
                                    "puts a 30 m return 0.26 m off")
@@ -82,10 +88,16 @@ class ScanMatcherParams:
                               doc="a direction in which the scan leaves more than this share "
                                   "of the prediction's variance over the window is not "
                                   "observed: the pose keeps the prediction there")
-    prior_sigma_m: float = param(0.25, lo=0.0, hi=100.0, open_lo=True,
-                                 doc="the prediction's uncertainty per axis: all that "
-                                     "informs a direction the scan cannot see")
-    prior_sigma_rad: float = param(0.2, lo=0.0, hi=10.0, open_lo=True)
+    prior_sigma_m: float = param(0.05, lo=0.0, hi=100.0, open_lo=True,
+                                 doc="the prediction's uncertainty per axis at rest: with "
+                                     "the next two, all that informs a direction the scan "
+                                     "cannot see")
+    prior_sigma_per_m: float = param(0.2, lo=0.0, hi=100.0,
+                                     doc="... plus this share of the distance travelled")
+    prior_sigma_rad: float = param(0.05, lo=0.0, hi=10.0, open_lo=True,
+                                   doc="the prediction's yaw uncertainty at rest")
+    prior_sigma_rad_per_rad: float = param(0.3, lo=0.0, hi=100.0,
+                                           doc="... plus this share of the turn")
     max_iterations: int = param(10, lo=1, hi=1000)
 
 
@@ -113,6 +125,7 @@ class LikelihoodField:
         self.grid = grid
         self.max_distance_m = float(max_distance_m)
         self.margin_cells = int(math.ceil(max_distance_m / grid.resolution_m)) + 1
+        self.level_m = self.max_distance_m / (LEVELS - 1)
         self.has_walls = False
         self.rebuild()
 
@@ -124,6 +137,7 @@ class LikelihoodField:
         """The whole field from the grid (a cv2 distance transform of what was seen)."""
         self.geometry = self._geometry()
         self.distance = np.full(self.grid.shape, self.max_distance_m, dtype=np.float32)
+        self.levels = np.full(self.grid.shape, LEVELS - 1, dtype=np.uint8)
         e = self.grid.extent
         if e[0] < e[1]:
             self._recompute(int(e[0]), int(e[1]), int(e[2]), int(e[3]))
@@ -157,6 +171,7 @@ class LikelihoodField:
             self.distance[r0:r1, c0:c1] = block[r0 - a0:r1 - a0, c0 - b0:c1 - b0]
         else:
             self.distance[r0:r1, c0:c1] = self.max_distance_m
+        self.levels[r0:r1, c0:c1] = np.rint(self.distance[r0:r1, c0:c1] / self.level_m)
 
     def sample(self, x: np.ndarray, y: np.ndarray):
         """Distances (m) at world points, bilinear between cell centres, and their gradient
@@ -187,23 +202,28 @@ def scan_points(scan: LaserScan, max_range_m: float = math.inf,
     r = scan.ranges.astype(np.float64)
     keep = scan.valid() & (r <= max_range_m)
     a = scan.angles()[keep]
-    points = np.column_stack([r[keep] * np.cos(a), r[keep] * np.sin(a)])
-    if spacing_m > 0 and len(points):
-        keys = np.floor(points / spacing_m).astype(np.int64)
-        _, first = np.unique(keys, axis=0, return_index=True)
-        points = points[np.sort(first)]
-    return points
+    return thin_points(np.column_stack([r[keep] * np.cos(a), r[keep] * np.sin(a)]),
+                       spacing_m)
+
+
+def thin_points(points: np.ndarray, spacing_m: float) -> np.ndarray:
+    """The first of ``points`` (N, 2) in each square ``spacing_m`` wide (all if 0)."""
+    if spacing_m <= 0 or not len(points):
+        return points
+    keys = np.floor(points / spacing_m).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return points[np.sort(first)]
 
 
 @njit(cache=True, nogil=True)
-def correlate(distance, inv_res, px, py, x0, y0, yaws, offsets, lut, lut_scale, out):
+def correlate(levels, inv_res, px, py, x0, y0, yaws, offsets, lut, out):
     """``out[k, j, i]``: mean likelihood of the points (px, py) turned by ``yaws[k]`` and put
     at (x0 + offsets[i], y0 + offsets[j]) (x0, y0 metres from the grid's corner, offsets in
-    cells); ``lut`` maps ``distance * lut_scale`` to a likelihood, off the grid 0."""
-    h, w = distance.shape
+    cells); ``lut`` maps a cell's quantised distance (``levels``) to a likelihood, off the
+    grid 0."""
+    h, w = levels.shape
     n = px.shape[0]
     m = offsets.shape[0]
-    last = lut.shape[0] - 1
     out[:] = 0.0
     for k in range(yaws.shape[0]):
         c = math.cos(yaws[k])
@@ -218,7 +238,7 @@ def correlate(distance, inv_res, px, py, x0, y0, yaws, offsets, lut, lut_scale, 
                 for i in range(m):
                     cc = col + offsets[i]
                     if 0 <= cc < w:
-                        out[k, j, i] += lut[min(int(distance[r, cc] * lut_scale), last)]
+                        out[k, j, i] += lut[levels[r, cc]]
     out /= max(n, 1)
 
 
@@ -235,17 +255,18 @@ class ScanMatcher:
 
     def __init__(self, params: ScanMatcherParams | None = None):
         self.params = params or ScanMatcherParams()
+
+    def prior_covariance(self, increment=(0.0, 0.0, 0.0)) -> np.ndarray:
+        """The covariance of a pose predicted by an odometry ``increment`` (dx, dy, dyaw)."""
         p = self.params
-        self.prior_information = np.diag([p.prior_sigma_m ** -2, p.prior_sigma_m ** -2,
-                                          p.prior_sigma_rad ** -2])
+        sigma_m = p.prior_sigma_m + p.prior_sigma_per_m * math.hypot(increment[0],
+                                                                     increment[1])
+        sigma_rad = p.prior_sigma_rad + p.prior_sigma_rad_per_rad * abs(increment[2])
+        return np.diag([sigma_m ** 2, sigma_m ** 2, sigma_rad ** 2])
 
-    def _lut(self, field: LikelihoodField, sigma_m: float) -> tuple[np.ndarray, float]:
-        scale = LUT_PER_CELL / field.grid.resolution_m
-        d = np.arange(int(field.max_distance_m * scale) + 2) / scale
-        return np.exp(-0.5 * (d / sigma_m) ** 2), scale
 
-    def _search(self, field, points, predicted, centre, half_cells, step_cells, yaw_half,
-                yaw_step, sigma_m):
+    def _search(self, field, points, predicted, information, centre, half_cells, step_cells,
+                yaw_half, yaw_step, sigma_m):
         """One correlative level on a lattice around ``centre``: its most probable pose
         (score and prior together), and the covariances (x, y, yaw) of the lattice
         weighted by the posterior and by the prior alone."""
@@ -256,32 +277,29 @@ class ScanMatcher:
         offsets = np.arange(-k, k + 1, dtype=np.int64) * step_cells
         turns = round(yaw_half / yaw_step)
         yaws = centre[2] + yaw_step * np.arange(-turns, turns + 1)
-        lut, scale = self._lut(field, sigma_m)
+        lut = np.exp(-0.5 * (np.arange(LEVELS) * field.level_m / sigma_m) ** 2)
         scores = np.empty((len(yaws), len(offsets), len(offsets)))
-        correlate(field.distance, 1.0 / res, points[:, 0], points[:, 1],
-                  centre[0] - g.origin_x, centre[1] - g.origin_y, yaws, offsets, lut, scale,
-                  scores)
+        correlate(field.levels, 1.0 / res, points[:, 0], points[:, 1], centre[0] - g.origin_x,
+                  centre[1] - g.origin_y, yaws, offsets, lut, scores)
         axes = (centre[0] + offsets * res - predicted[0],  # along i: x, j: y, k: yaw
                 centre[1] + offsets * res - predicted[1], wrap_angle(yaws - predicted[2]))
-        prior = -0.5 * ((axes[2][:, None, None] / p.prior_sigma_rad) ** 2
-                        + (axes[1][None, :, None] / p.prior_sigma_m) ** 2
-                        + (axes[0][None, None, :] / p.prior_sigma_m) ** 2)
+        lattice = np.broadcast_arrays(axes[0][None, None, :], axes[1][None, :, None],
+                                      axes[2][:, None, None])
+        prior = -0.5 * sum(information[a, b] * lattice[a] * lattice[b]
+                           for a in range(3) for b in range(3))
         posterior = prior + (scores - scores.max()) / p.score_scale
         kk, jj, ii = np.unravel_index(np.argmax(posterior), scores.shape)
         best = (centre[0] + offsets[ii] * res, centre[1] + offsets[jj] * res, float(yaws[kk]))
-        lattice = np.broadcast_arrays(axes[0][None, None, :], axes[1][None, :, None],
-                                      axes[2][:, None, None])
         quantisation = np.diag([(step_cells * res) ** 2, (step_cells * res) ** 2,
                                 yaw_step ** 2]) / 12
         return best, *(weighted_covariance(lattice, np.exp(log_w - log_w.max()))
                        + quantisation for log_w in (posterior, prior))
 
-    def _refine(self, field, points, start, predicted):
+    def _refine(self, field, points, start, predicted, prior):
         """Levenberg–Marquardt on the returns' distances with the prediction as a prior;
         returns the pose and the final normal matrix (the inverse covariance)."""
         p = self.params
         inv_var = 1.0 / p.sigma_m ** 2
-        prior = self.prior_information
 
         def linearise(pose):
             world = points_to_world(points, pose)
@@ -301,13 +319,13 @@ class ScanMatcher:
         damping = 1e-3
         for _ in range(p.max_iterations):
             step = np.linalg.solve(normal + damping * np.diag(np.diag(normal)), -gradient)
+            if abs(step[0]) + abs(step[1]) < 1e-3 and abs(step[2]) < 1e-4:  # sub-mm
+                break
             trial = (pose[0] + step[0], pose[1] + step[1], pose[2] + step[2])
             trial_cost, trial_normal, trial_gradient = linearise(trial)
             if trial_cost < cost:
                 pose, cost, normal, gradient = trial, trial_cost, trial_normal, trial_gradient
                 damping = max(damping / 10, 1e-7)
-                if abs(step[0]) + abs(step[1]) < 1e-4 and abs(step[2]) < 1e-5:
-                    break
             else:
                 damping *= 10
         return pose, normal
@@ -317,25 +335,32 @@ class ScanMatcher:
         return scan_points(scan, self.params.max_range_m, self.params.point_spacing_m)
 
     def match(self, points: np.ndarray, predicted: tuple[float, float, float],
-              field: LikelihoodField) -> MatchResult:
+              field: LikelihoodField, prior_covariance: np.ndarray | None = None) -> MatchResult:
         """The pose of the scan whose returns are ``points`` (N, 2, sensor frame: see
-        :meth:`points`), searched around the sensor's ``predicted`` world pose."""
+        :meth:`points`), searched around the sensor's ``predicted`` world pose, whose
+        covariance is ``prior_covariance`` (default: :meth:`prior_covariance` at rest)."""
         p = self.params
         predicted = tuple(float(v) for v in predicted)
+        prior_covariance = self.prior_covariance() if prior_covariance is None else \
+            np.asarray(prior_covariance, dtype=np.float64)
+        information = np.linalg.inv(prior_covariance)
         res = field.grid.resolution_m
         if not all(math.isfinite(v) for v in predicted):
-            return self._rejected(predicted, "bad_pose")
+            return MatchResult(predicted, prior_covariance, 0.0, False, "bad_pose")
         if len(points) < p.min_points:
-            return self._rejected(predicted, "too_few_returns")
+            return MatchResult(predicted, prior_covariance, 0.0, False, "too_few_returns")
         if not field.has_walls:
-            return self._rejected(predicted, "no_map")
+            return MatchResult(predicted, prior_covariance, 0.0, False, "no_map")
         step = max(1, int(round(p.coarse_step_m / res)))
-        coarse, seen, unseen = self._search(field, points, predicted, predicted,
-                                            int(round(p.window_m / res)), step, p.window_rad,
-                                            p.coarse_step_rad, p.coarse_sigma_m)
-        fine, _, _ = self._search(field, points, predicted, coarse, step, 1,
+        # the coarse level scores with a likelihood coarse_sigma_m wide: returns closer
+        # together than that say the same, one of them is enough
+        coarse, seen, unseen = self._search(
+            field, thin_points(points, p.coarse_sigma_m), predicted, information, predicted,
+            int(round(p.window_m / res)), step, p.window_rad, p.coarse_step_rad,
+            p.coarse_sigma_m)
+        fine, _, _ = self._search(field, points, predicted, information, coarse, step, 1,
                                   p.coarse_step_rad, p.fine_step_rad, p.sigma_m)
-        refined, normal = self._refine(field, points, fine, predicted)
+        refined, normal = self._refine(field, points, fine, predicted, information)
         # directions in which the scan left most of the prediction's spread over the window
         # (seen v >= flat_ratio * unseen v) are not observed: they keep the prediction
         ratio, basis = scipy.linalg.eigh(seen, unseen)
@@ -354,11 +379,7 @@ class ScanMatcher:
         reach = p.window_m + step * res
         if max(abs(pose[0] - predicted[0]), abs(pose[1] - predicted[1])) > reach or \
                 abs(wrap_angle(pose[2] - predicted[2])) > p.window_rad + p.coarse_step_rad:
-            return self._rejected(predicted, "left_window", score)
+            return MatchResult(predicted, prior_covariance, score, False, "left_window")
         if score < p.min_score:
-            return self._rejected(predicted, "weak_match", score)
+            return MatchResult(predicted, prior_covariance, score, False, "weak_match")
         return MatchResult(pose, covariance, score, True)
-
-    def _rejected(self, predicted, reason: str, score: float = 0.0) -> MatchResult:
-        return MatchResult(predicted, np.linalg.inv(self.prior_information), score, False,
-                           reason)

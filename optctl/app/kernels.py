@@ -25,6 +25,7 @@ import optctl.control.collision_guard
 import perception.fusion
 import perception.inflation
 import perception.raycast
+import perception.scan_matcher
 import perception.sonar_mapper
 import perception.vision.kernels
 import planning.fitting
@@ -40,6 +41,7 @@ KERNEL_MODULES: tuple[types.ModuleType, ...] = (
     perception.fusion,
     perception.inflation,
     perception.raycast,
+    perception.scan_matcher,
     perception.sonar_mapper,
     perception.vision.kernels,
     planning.fitting,
@@ -52,11 +54,13 @@ KERNEL_MODULES: tuple[types.ModuleType, ...] = (
 
 #: kernels a run compiles only when it needs them (jump-point search for the ``plan``
 #: command, the heading lattice where the footprint must turn in a tight place, whole-image
-#: HSV for ``optctl vision``, rasterizing a scene to a grid): a warm cache may lack them
+#: HSV for ``optctl vision``, rasterizing a scene to a grid, the scan matcher's correlative
+#: search for ``optctl map --localize``): a warm cache may lack them
 ON_DEMAND = frozenset({
     "planning.grid_search._free", "planning.grid_search._jump_straight",
     "planning.grid_search._jump", "planning.grid_search._jps", "planning.lattice._search",
     "perception.vision.kernels.hsv_image", "robot_io.sim.raycast.rasterize_kernel",
+    "perception.scan_matcher.correlate",
 })
 
 NOTICE = "optctl: compiling kernels (once, ~1 min) ..."

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from optctl.app.cli import main
 from optctl.app.commands import map_cmd
 from optctl.core.errors import FormatError
 from robot_io.formats.map_server import read_map_yaml
@@ -82,3 +83,43 @@ def test_a_map_saved_for_map_server_loads_back_as_the_same_map_and_as_a_world(
     truth = world.occupancy(saved.resolution_m)
     assert truth.cells.shape == saved.cells.shape
     np.testing.assert_array_equal(truth.cells == 0, saved.cells == 0)
+
+
+def test_localize_on_raw_odometry_explains_the_held_back_scans_and_follows_gmapping(
+        shared_data, tmp_path, capsys):
+    folder = shared_data / "carmen" / "csail_raw_odometry"
+    raw = run_map([str(folder / "csail.corrected.gfs"), "--out", str(tmp_path / "raw.png"),
+                   "--json"], capsys)
+    figures = run_map([str(folder / "csail.corrected.gfs"), "--localize", "--reference",
+                       str(folder / "csail.corrected.log"), "--out",
+                       str(tmp_path / "csail.png"), "--json"], capsys)
+    print({k: figures[k] for k in ("endpoint_hit_ratio", "ate_rms_m", "ate_max_m",
+                                   "matches_per_s", "matches_rejected_by_reason")},
+          "raw", raw["endpoint_hit_ratio"])
+    assert raw["endpoint_hit_ratio"] < 0.81 and "matches" not in raw
+    assert figures["endpoint_hit_ratio"] >= 0.95
+    assert figures["matches"] == 406 and figures["matches_rejected"] <= 10
+    assert figures["ate_rms_m"] < 1.0 and figures["ate_max_m"] >= figures["ate_rms_m"]
+    assert figures["matches_per_s"] > 20 and figures["scans_integrated"] == 366
+
+
+def test_reference_without_localize_measures_the_odometry(tmp_path, capsys):
+    line = "FLASER 3 1.0 1.0 1.0 {x} 0 0 {x} 0 0 1.0 h 1.0\n"
+    log, reference = tmp_path / "a.log", tmp_path / "b.log"
+    log.write_text("".join(line.format(x=0.1 * i) for i in range(12)))
+    reference.write_text("".join(line.format(x=0.1 * i + 5.0) for i in range(12)))
+    figures = run_map([str(log), "--reference", str(reference), "--out",
+                       str(tmp_path / "a.png"), "--json"], capsys)
+    assert figures["ate_rms_m"] == pytest.approx(0.0, abs=1e-9)  # a shift is aligned away
+
+
+def test_reference_with_another_scan_count_is_one_line_and_exit_2(tmp_path, capsys):
+    line = "FLASER 3 1.0 1.0 1.0 0 0 0 0 0 0 1.0 h 1.0\n"
+    log, reference = tmp_path / "a.log", tmp_path / "b.log"
+    log.write_text(line * 12)
+    reference.write_text(line * 11)
+    assert main(["map", str(log), "--localize", "--reference", str(reference), "--out",
+                 str(tmp_path / "a.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert "b.log has 11 scans, a.log 12" in err and "paired scan by scan" in err

@@ -8,9 +8,12 @@ import numpy as np
 import pytest
 
 from optctl.core.geometry import (
+    compose_poses,
+    fit_rigid_2d,
     point_segment_distance,
     points_to_world,
     polygon_edges,
+    relative_pose,
     sensor_pose,
     to_local,
     to_world,
@@ -80,3 +83,18 @@ def test_point_segment_distance_and_edges():
     robot = RobotProfile()
     assert robot.inscribed_radius_m == pytest.approx(0.3)
     assert robot.circumscribed_radius_m == pytest.approx(math.hypot(0.7, 0.3))
+
+
+def test_relative_pose_undoes_compose_poses():
+    a, b = (1.0, -2.0, 3.0), (0.5, 0.25, 1.0)
+    np.testing.assert_allclose(relative_pose(a, compose_poses(a, b)), b, atol=1e-12)
+    x, y, psi = compose_poses(a, relative_pose(a, (4.0, 5.0, -3.0)))
+    assert (x, y) == pytest.approx((4.0, 5.0)) and psi == pytest.approx(-3.0)
+
+
+def test_fit_rigid_2d_recovers_a_known_motion_of_noisy_points():
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-5, 5, (200, 2))
+    motion = (0.7, -1.2, 0.4)
+    targets = points_to_world(points, motion) + rng.normal(0, 0.01, (200, 2))
+    np.testing.assert_allclose(fit_rigid_2d(points, targets), motion, atol=5e-3)

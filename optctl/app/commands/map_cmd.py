@@ -128,10 +128,13 @@ class Localizer:
 
     def locate(self, scan, odometry_pose) -> tuple[float, float, float]:
         """The scan's localized pose (the prediction when the match is rejected)."""
-        predicted = odometry_pose if self.last is None else compose_poses(
-            self.last[1], relative_pose(self.last[0], odometry_pose))
+        increment = (0.0, 0.0, 0.0) if self.last is None else \
+            relative_pose(self.last[0], odometry_pose)
+        predicted = odometry_pose if self.last is None else compose_poses(self.last[1],
+                                                                          increment)
         start = time.perf_counter()
-        result = self.matcher.match(self.matcher.points(scan), predicted, self.field)
+        result = self.matcher.match(self.matcher.points(scan), predicted, self.field,
+                                    self.matcher.prior_covariance(increment))
         self.match_s += time.perf_counter() - start
         if not result.accepted:
             self.rejected[result.reason] = self.rejected.get(result.reason, 0) + 1
