@@ -9,21 +9,24 @@ the distance to the nearest occupied cell (truncated at ``max_distance_m``); a r
 1. a correlative search (Olson 2009) over a coarse lattice of the whole window (yaw steps
    of ``coarse_step_rad``, translation steps of ``coarse_step_m``) scored with a wide
    likelihood (``coarse_sigma_m``), so a prediction off by half a metre and 25° is found;
-2. the same search on a fine lattice (one cell, ``fine_step_rad``) around the best cell;
+   each lattice pose is weighed by its score (``score_scale``) and by the prediction's
+   prior, and the most probable one is kept;
+2. the same search on a fine lattice (one cell, ``fine_step_rad``) around it;
 3. Levenberg–Marquardt on the returns' distances (bilinear in the field, Cauchy-weighted),
    the prediction entering as a prior: the caller's covariance of the prediction, or
    :meth:`ScanMatcher.prior_covariance` of the odometry increment (an odometry error that
    grows with the motion, as GMapping's ``srr``/``stt`` model it).
 
-The covariance is the inverse of the final normal matrix. Along a direction the scan
-cannot see (the axis of a featureless corridor) only the prior informs it: the pose stays
-at the prediction there and the covariance is the prior's, large, instead of a jump. In
-the correlative search, candidates within ``tie_score`` of the best score are ties, and
-the tie nearest the prediction wins (a flat score along a corridor does not pick an end).
-A match with too few returns, on an empty map, explaining too little of the scan
-(``min_score``) or leaving the window is rejected with its reason, and its pose is the
-prediction: whoever integrates scans (the mapper) writes them at ``MatchResult.pose``
-whether accepted or not, never at a jumped pose.
+The coarse lattice also says what the scan observes: its covariance weighted by score and
+prior, against its covariance weighted by the prior alone. A direction in which the scan
+left most of the prior's spread (``flat_ratio``: the axis of a featureless corridor) is not
+observed: there the pose keeps the prediction and the covariance is the lattice's, about
+the prior's, instead of a jump to wherever the map's texture happened to score best. In
+the observed directions the pose and covariance are the refinement's (the inverse of its
+normal matrix). A match with too few returns, on an empty map, explaining too little of
+the scan (``min_score``) or leaving the window is rejected with its reason; its pose is
+then the prediction and its covariance the prior: whoever integrates scans (the mapper)
+writes them at ``MatchResult.pose`` whether accepted or not, never at a jumped pose.
 """
 
 from __future__ import annotations
@@ -48,6 +51,9 @@ LEVELS = 256
 
 @dataclass(frozen=True)
 class ScanMatcherParams:
+    """The defaults were chosen on five logs together (CSAIL raw odometry, URG-04LX encoder
+    odometry, the Intel, ACES and Freiburg corrected logs), none tuned to one."""
+
     window_m: float = param(0.5, lo=0.0, hi=10.0,
                             doc="half-width of the searched square around the predicted "
                                 "position (raw odometry: 0.43 m worst step error on CSAIL)")
@@ -64,8 +70,8 @@ class ScanMatcherParams:
                                       "that a return between two lattice poses still scores")
     sigma_m: float = param(0.1, lo=0.0, hi=5.0, open_lo=True,
                            doc="a return's distance noise: range noise, map blur and the "
-                               "scan's own skew while the robot turns (0.05 m, a cell, "
-                               "drifted more on every log)")
+                               "scan's own skew while the robot turns (0.05 m, one cell, "
+                               "let CSAIL and ACES drift further)")
     max_distance_m: float = param(0.5, lo=0.0, hi=10.0, open_lo=True,
                                   doc="distances are computed up to this (a return further "
                                       "from any wall is an outlier either way)")
@@ -263,7 +269,6 @@ class ScanMatcher:
                                                                      increment[1])
         sigma_rad = p.prior_sigma_rad + p.prior_sigma_rad_per_rad * abs(increment[2])
         return np.diag([sigma_m ** 2, sigma_m ** 2, sigma_rad ** 2])
-
 
     def _search(self, field, points, predicted, information, centre, half_cells, step_cells,
                 yaw_half, yaw_step, sigma_m):
