@@ -17,11 +17,12 @@ the distance to the nearest occupied cell (truncated at ``max_distance_m``); a r
    :meth:`ScanMatcher.prior_covariance` of the odometry increment (an odometry error that
    grows with the motion, as GMapping's ``srr``/``stt`` model it).
 
-The coarse lattice also says what the scan observes: its covariance weighted by score and
-prior, against its covariance weighted by the prior alone. A direction in which the scan
-left most of the prior's spread (``flat_ratio``: the axis of a featureless corridor) is not
-observed: there the pose keeps the prediction and the covariance is the lattice's, about
-the prior's, instead of a jump to wherever the map's texture happened to score best. In
+The coarse lattice also says what the scan observes: its covariance weighted by the scores
+alone (prior left out, so the test does not depend on how sure the odometry claims to be),
+against the covariance of the whole window. A direction in which the scores leave most of
+the window's spread (``flat_ratio``: the axis of a featureless corridor) is not observed:
+there the pose keeps the prediction and the covariance is the prior's, instead of a jump
+to wherever the map's texture happened to score best. In
 the observed directions the pose and covariance are the refinement's (the inverse of its
 normal matrix). A match with too few returns, on an empty map, explaining too little of
 the scan (``min_score``) or leaving the window is rejected with its reason; its pose is
@@ -91,9 +92,9 @@ class ScanMatcherParams:
                                    "the best is 1/e as likely: scores closer are hardly told "
                                    "apart (a corridor's length, a room's texture)")
     flat_ratio: float = param(0.5, lo=0.0, hi=1.0, open_lo=True,
-                              doc="a direction in which the scan leaves more than this share "
-                                  "of the prediction's variance over the window is not "
-                                  "observed: the pose keeps the prediction there")
+                              doc="a direction in which the scores leave more than this share "
+                                  "of the window's variance is not observed: the pose keeps "
+                                  "the prediction there")
     prior_sigma_m: float = param(0.05, lo=0.0, hi=100.0, open_lo=True,
                                  doc="the prediction's uncertainty per axis at rest: with "
                                      "the next two, all that informs a direction the scan "
@@ -274,7 +275,8 @@ class ScanMatcher:
                 yaw_half, yaw_step, sigma_m):
         """One correlative level on a lattice around ``centre``: its most probable pose
         (score and prior together), and the covariances (x, y, yaw) of the lattice
-        weighted by the posterior and by the prior alone."""
+        weighted by the score alone and of the whole lattice (what the scan says, without
+        the prior, against knowing nothing over the window)."""
         g = field.grid
         p = self.params
         res = g.resolution_m
@@ -297,8 +299,9 @@ class ScanMatcher:
         best = (centre[0] + offsets[ii] * res, centre[1] + offsets[jj] * res, float(yaws[kk]))
         quantisation = np.diag([(step_cells * res) ** 2, (step_cells * res) ** 2,
                                 yaw_step ** 2]) / 12
-        return best, *(weighted_covariance(lattice, np.exp(log_w - log_w.max()))
-                       + quantisation for log_w in (posterior, prior))
+        return best, *(weighted_covariance(lattice, weights) + quantisation for weights in
+                       (np.exp((scores - scores.max()) / p.score_scale),
+                        np.ones_like(scores)))
 
     def _refine(self, field, points, start, predicted, prior):
         """Levenberg–Marquardt on the returns' distances with the prediction as a prior;
@@ -366,8 +369,8 @@ class ScanMatcher:
         fine, _, _ = self._search(field, points, predicted, information, coarse, step, 1,
                                   p.coarse_step_rad, p.fine_step_rad, p.sigma_m)
         refined, normal = self._refine(field, points, fine, predicted, information)
-        # directions in which the scan left most of the prediction's spread over the window
-        # (seen v >= flat_ratio * unseen v) are not observed: they keep the prediction
+        # directions in which the scores leave most of the window's spread (seen v >=
+        # flat_ratio * unseen v) are not observed: they keep the prediction
         ratio, basis = scipy.linalg.eigh(seen, unseen)
         flat = basis[:, ratio >= p.flat_ratio]
         keep = flat @ flat.T @ unseen  # the projector onto them (basis is unseen-orthonormal)
@@ -377,7 +380,7 @@ class ScanMatcher:
         pose = (predicted[0] + float(change[0]), predicted[1] + float(change[1]),
                 wrap_angle(predicted[2] + float(change[2])))
         rest = np.eye(3) - keep
-        covariance = rest @ np.linalg.inv(normal) @ rest.T + keep @ seen @ keep.T
+        covariance = rest @ np.linalg.inv(normal) @ rest.T + keep @ prior_covariance @ keep.T
         world = points_to_world(points, pose)
         d, _, _ = field.sample(world[:, 0], world[:, 1])
         score = float(np.mean(np.exp(-0.5 * (d / p.sigma_m) ** 2)))
