@@ -91,10 +91,12 @@ class ScanMatcherParams:
                                doc="a lattice pose whose correlative score is this much below "
                                    "the best is 1/e as likely: scores closer are hardly told "
                                    "apart (a corridor's length, a room's texture)")
-    flat_ratio: float = param(0.5, lo=0.0, hi=1.0, open_lo=True,
+    flat_ratio: float = param(0.35, lo=0.0, hi=1.0, open_lo=True,
                               doc="a direction in which the scores leave more than this share "
                                   "of the window's variance is not observed: the pose keeps "
-                                  "the prediction there")
+                                  "the prediction there (a synthetic corridor's length: "
+                                  "0.95, a room's directions: 0.02 at most; 0.5 let "
+                                  "ACES's corridors drift by chance)")
     prior_sigma_m: float = param(0.05, lo=0.0, hi=100.0, open_lo=True,
                                  doc="the prediction's uncertainty per axis at rest: with "
                                      "the next two, all that informs a direction the scan "
