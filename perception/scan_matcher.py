@@ -25,7 +25,9 @@ there the pose keeps the prediction and the covariance is the prior's, instead o
 to wherever the map's texture happened to score best. In
 the observed directions the pose and covariance are the refinement's (the inverse of its
 normal matrix). A match with too few returns, on an empty map, explaining too little of
-the scan (``min_score``) or leaving the window is rejected with its reason; its pose is
+the scan (``min_score``), leaving the window or further from the prediction than the prior
+allows (``gate_chi2``: on the CSAIL log, a weak match entering a new room turned the pose
+28° where the odometry was right) is rejected with its reason; its pose is
 then the prediction and its covariance the prior: whoever integrates scans (the mapper)
 writes them at ``MatchResult.pose`` whether accepted or not, never at a jumped pose.
 """
@@ -87,6 +89,10 @@ class ScanMatcherParams:
     min_score: float = param(0.3, lo=0.0, hi=1.0,
                              doc="mean likelihood of the returns at the match below which "
                                  "it is rejected (the map does not explain the scan)")
+    gate_chi2: float = param(16.3, lo=0.0, hi=1e6, open_lo=True,
+                             doc="a match further from the prediction than this squared "
+                                 "Mahalanobis distance (in the prior) is rejected: 99.9 % "
+                                 "of 3 dof (odometry is not that wrong, a map is ambiguous)")
     score_scale: float = param(0.01, lo=0.0, hi=1.0, open_lo=True,
                                doc="a lattice pose whose correlative score is this much below "
                                    "the best is 1/e as likely: scores closer are hardly told "
@@ -392,4 +398,6 @@ class ScanMatcher:
             return MatchResult(predicted, prior_covariance, score, False, "left_window")
         if score < p.min_score:
             return MatchResult(predicted, prior_covariance, score, False, "weak_match")
+        if float(change @ information @ change) > p.gate_chi2:
+            return MatchResult(predicted, prior_covariance, score, False, "gated")
         return MatchResult(pose, covariance, score, True)

@@ -137,3 +137,15 @@ def test_scan_points_are_the_returns_thinned_to_one_per_square():
     assert len(scan_points(s)) == 3  # no-return, below range_min and NaN left out
     assert len(scan_points(s, max_range_m=1.5)) == 2
     assert len(scan_points(s, spacing_m=0.05)) == 2  # the first two share a square
+
+
+def test_a_match_the_prediction_cannot_explain_is_gated_not_jumped_to(room_map):
+    """Odometry that claims 5 cm and 3° while the scan fits 0.35 m and 17° away."""
+    matcher = ScanMatcher()
+    field = LikelihoodField(room_map.grid, matcher.params.max_distance_m)
+    truth, predicted = (0.3, 0.2, 0.4), (0.55, -0.05, 0.7)
+    points = matcher.points(scan(room(), truth, seed=99))
+    result = matcher.match(points, predicted, field, np.diag([0.05, 0.05, 0.05]) ** 2)
+    assert (result.accepted, result.reason, result.pose) == (False, "gated", predicted)
+    trusting = matcher.match(points, predicted, field, matcher.prior_covariance(STEP))
+    assert trusting.accepted and math.dist(trusting.pose[:2], truth[:2]) < 0.02
