@@ -26,7 +26,7 @@ to wherever the map's texture happened to score best. In
 the observed directions the pose and covariance are the refinement's (the inverse of its
 normal matrix). A match with too few returns, on an empty map, explaining too little of
 the scan (``min_score``), leaving the window or further from the prediction than the prior
-allows (``gate_chi2``: on the CSAIL log, a weak match entering a new room turned the pose
+allows (``gate_chi2``: on the CSAIL log, a weak match (score 0.35) turned the pose
 28° where the odometry was right) is rejected with its reason; its pose is
 then the prediction and its covariance the prior: whoever integrates scans (the mapper)
 writes them at ``MatchResult.pose`` whether accepted or not, never at a jumped pose.

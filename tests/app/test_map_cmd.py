@@ -99,7 +99,7 @@ def test_localize_on_raw_odometry_explains_the_held_back_scans_and_follows_gmapp
     assert raw["endpoint_hit_ratio"] < 0.81 and "matches" not in raw
     assert figures["endpoint_hit_ratio"] >= 0.95
     assert figures["matches"] == 406 and figures["matches_rejected"] <= 10
-    assert figures["ate_rms_m"] < 1.0 and figures["ate_max_m"] >= figures["ate_rms_m"]
+    assert figures["ate_rms_m"] < 0.3 and figures["ate_max_m"] >= figures["ate_rms_m"]
     assert figures["matches_per_s"] > 20 and figures["scans_integrated"] == 366
 
 
