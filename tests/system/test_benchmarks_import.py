@@ -42,3 +42,45 @@ def test_the_building_trips_are_long_clear_and_drawn_from_the_log(shared_data, t
     for start, goal in pairs:
         assert np.hypot(goal.x - start.x, goal.y - start.y) >= buildings.MIN_TRIP_M
         assert min(clear(start.x, start.y), clear(goal.x, goal.y)) >= buildings.MIN_CLEARANCE_M
+
+
+def test_barn_worlds_are_the_challenges_and_scored_by_its_formula(shared_data):
+    """``bench_barn``: the 50 shared worlds as cylinder fields behind a pen, start and goal
+    10 m apart, and the challenge's score (0.5 at best, 0 for a collision or a timeout)."""
+    import json
+
+    from benchmarks.bench_barn import load_worlds, score
+
+    meta = json.loads((shared_data / "barn" / "barn_worlds.json").read_text())
+    worlds = load_worlds(shared_data / "barn")
+    assert len(worlds) == 50
+    for barn in worlds:
+        assert len(barn.world.circles) == meta["worlds"][str(barn.index)]["cylinders"]
+        assert all(c.radius_m == 0.075 for c in barn.world.circles)
+        assert (barn.start.x, barn.start.y, barn.goal.x, barn.goal.y) == (-2.25, 3.0, -2.25, 13.0)
+        # the pen: a row of touching cylinders behind the start, and one on either side
+        behind = [c for c in barn.world.circles if abs(c.y - 0.075) < 1e-6]
+        sides = [c for c in barn.world.circles if min(abs(c.x + 4.425), abs(c.x + 0.075)) < 1e-6]
+        assert len(behind) >= 29 and len(sides) >= 2 * 60
+    optimal = 5.5
+    assert score(True, False, 6.0, optimal) == 0.5  # within twice the optimum: the best
+    assert score(True, False, 4 * optimal, optimal) == 0.25
+    assert score(True, False, 20 * optimal, optimal) == 0.125  # clipped at 8x
+    assert score(True, True, 6.0, optimal) == score(False, False, 6.0, optimal) == 0.0
+
+
+def test_the_jackal_crosses_a_barn_field_the_plain_stack_cannot(shared_data):
+    """A BARN world whose way through is a 0.85 m gap reached by turns (the padded body is
+    0.62 x 0.53 m): the stack with the footprint-exact lattice and the MPC gets through
+    briskly, without a contact; the baseline beside it in ``bench_barn`` (centre paths
+    only, pure pursuit) finds no way its footprint fits and says so."""
+    from benchmarks import bench_barn
+    from optctl.app.registry import load_config
+
+    (barn,) = [w for w in bench_barn.load_worlds(shared_data / "barn") if w.index == 243]
+    config = load_config(bench_barn.CONFIG)
+    ours = bench_barn.run_one(barn, config, seed=0)
+    assert ours["reached"] and not ours["collision"]
+    assert ours["time_s"] <= 3 * barn.optimal_time_s  # a score of 1/3 or more (0.5 at best)
+    plain = bench_barn.run_one(barn, bench_barn.baseline_config(config), seed=0)
+    assert not plain["reached"] and not plain["collision"] and plain["result"] == "unreachable"
