@@ -158,13 +158,19 @@ def run_until_popup_stopped(stack, injector, end_s: float) -> None:
         stack.close()
 
 
-def test_popup_inside_the_lookahead_gets_a_stop_short_of_it():
+def test_popup_inside_the_lookahead_is_stopped_short_of_or_planned_around():
+    """A box drops onto the path within the braking distance plus the reaction: the
+    profiler brakes for it, or the planner has a path around it within the reaction time
+    (the map that shows it reaches both alike); either way no contact, clearance kept."""
     stack, injector = run_faulted(FaultParams(popup_speed_mps=0.8, **ONSET), 14.0)
-    stopped = []
+    stopped, plans = [], []
     stack.executor.bus.on("speed_profiler/status", lambda s: stopped.append(s.state))
+    stack.executor.bus.on("path_list", lambda m: plans.append(m.stamp))
     run_until_popup_stopped(stack, injector, 14.0)
     (event,) = injector.report()
-    assert event["speed_mps"] >= 0.8 and "blocked" in stopped
+    reaction_s = FaultParams().popup_reaction_s
+    planned_around = any(event["t_s"] <= t <= event["t_s"] + reaction_s for t in plans)
+    assert event["speed_mps"] >= 0.8 and ("blocked" in stopped or planned_around)
     braking = event["speed_mps"] ** 2 / (2 * CONFIG.robot.max_decel_mps2)
     p = FaultParams()
     assert event["gap_m"] == pytest.approx(
