@@ -238,9 +238,9 @@ class FootprintPolicy:
         obstacle? (See :meth:`body_hits` for the poses and ``forward``.)
 
         ``from_robot`` says the motion starts where the robot is, and brings in the escape
-        rule where the padded footprint already touches there, or in the spin the motion
-        begins with (a map update, or the estimate moved): the padding cannot be kept, but
-        the robot may not get closer. For
+        rule where the padded footprint already touches there, or (a bounded ``escape_m``:
+        a path) in the spin the motion begins with (a map update, or the estimate moved):
+        the padding cannot be kept, but the robot may not get closer. For
         the first ``escape_m`` of the motion the footprint with the most padding that fits
         at the start must fit; if even the bare body touches, the motion is blocked where it
         is, unless the policy lets a touching robot leave (``touching_may_leave``, the
@@ -256,9 +256,12 @@ class FootprintPolicy:
             return out
         travelled = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poses[:, :2],
                                                                        axis=0).T))])
-        # where the robot is: its pose and the spin the motion may begin with there (a
-        # padded body that fits only at the one heading it stands at must still turn)
-        pivot = int(np.searchsorted(travelled, 1e-9, side="right"))
+        # where the robot is: its pose and, for a path (a bounded escape), the spin it may
+        # begin with there (a padded body that fits only at the one heading it stands at
+        # must still turn). An unbounded escape (the guard's rollouts) keeps to the pose:
+        # a turn that brings the padding in must not shrink it for the whole rollout
+        pivot = (int(np.searchsorted(travelled, 1e-9, side="right"))
+                 if math.isfinite(self.escape_m) else 1)
         if not out[:pivot].any():
             return out
         n = int(np.searchsorted(travelled, self.escape_m, side="right"))
