@@ -31,6 +31,8 @@ robot:
     - {x: 0.177, y: -0.141, yaw: 5.4978}
 planner:
   min_turn_radius_m: 0.3
+  max_turn_radius_m: 0.3        # every arc at 0.3 m: a wider one enters a 0.8 m door on the
+                                # diagonal, which the door's edges, once mapped, close
 drivers:
   sonar: none                   # a sonar ring paints its wide cones across a 0.8 m door: with
                                 # one, a door trip takes 2.6 x the optimum instead of 1.02 x

@@ -49,6 +49,13 @@ class PlannerParams:
                                     doc="move a blocked goal to the nearest free pose "
                                         "within this distance (0: report it instead)")
     min_turn_radius_m: float = param(0.5, lo=0.0, hi=100.0)
+    max_turn_radius_m: float = param(0.0, lo=0.0, hi=1000.0,
+                                     doc="a corner takes the widest arc up to this radius "
+                                         "that its lines and the footprint check allow (a "
+                                         "wider arc is driven faster); 0: up to where the "
+                                         "lateral acceleration no longer limits the speed "
+                                         "(max_speed²/max_lateral_accel); at or below "
+                                         "min_turn_radius_m every arc has the minimum radius")
     cost_weight: float = param(1.0, lo=0.0, hi=100.0,
                                doc="step cost = length * (1 + cost_weight * cost / 100)")
     heuristic_weight: float = param(2.0, lo=1.0, hi=10.0,
@@ -391,7 +398,8 @@ class GridPlanner:
 
         segs = fit_segments(points, start_psi, goal_psi, self.limits,
                             self.params.min_turn_radius_m if arcs else 0.0, arc_ok, arc_lim,
-                            max_turn_radius_m=p.max_speed_mps ** 2 / p.max_lateral_accel_mps2)
+                            max_turn_radius_m=self.params.max_turn_radius_m or (
+                                p.max_speed_mps ** 2 / p.max_lateral_accel_mps2))
         if self.params.cost_weight <= 0 or self.params.slow_speed_factor >= 1.0:
             return segs
         out = []
