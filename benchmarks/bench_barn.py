@@ -91,7 +91,7 @@ def run_one(barn: BarnWorld, config: Config, seed: int) -> dict:
     time_s = summary["sim_time_s"]
     return {"world": barn.index, "seed": seed, "result": summary["result"],
             "reached": reached, "collision": collided,
-            "timeout": not reached and not collided and summary["result"] == "timeout",
+            "timeout": summary["result"] == "timeout",
             "time_s": time_s, "optimal_time_s": barn.optimal_time_s,
             "score": round(score(reached, collided, time_s, barn.optimal_time_s), 4),
             "plans": summary["plans"], "planner_state": summary["planner_state"],

@@ -252,8 +252,8 @@ class FootprintPolicy:
         forward = (np.zeros(len(poses), dtype=bool) if forward is None
                    else np.ascontiguousarray(forward, bool))
         out = self.body_hits(grid, poses, 0, first_only, forward, from_robot)
-        if not (from_robot and len(out) and len(self._bodies) > 1):
-            return out
+        if not (from_robot and len(self._bodies) > 1 and out.any()):
+            return out  # nothing touches (the common case): no escape to work out
         travelled = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poses[:, :2],
                                                                        axis=0).T))])
         # where the robot is: its pose and, for a path (a bounded escape), the spin it may

@@ -136,6 +136,9 @@ class GridPlanner:
         self.policy = policy if policy is not None else FootprintPolicy(profile)
         self._clear: tuple[CSpaceGrid, np.ndarray] | None = None
         self._window: tuple | None = None  # the lattice's window of the last map
+        #: the widest arc a corner may take
+        self._max_turn_radius_m = params.max_turn_radius_m or (
+            profile.max_speed_mps ** 2 / profile.max_lateral_accel_mps2)
         self.lattice = LatticeSearch(self.policy, profile.max_speed_mps,
                                      profile.max_spin_radps,
                                      resolution_m=params.lattice_resolution_m)
@@ -280,7 +283,8 @@ class GridPlanner:
                 return _found(segs, how, goal, moved)
         if reached_any and self.params.lattice_fallback:
             # the centre fits through: find where the footprint can turn
-            found = self._lattice_plan(grid, w, start, target, goal, prefix, centre)
+            found = self._lattice_plan(grid, w, start, target, goal, prefix,
+                                       np.vstack([centre, (start_xy, target)]))
             if found is not None:
                 return found
         why = ("the footprint collides on every way the robot's centre could take (margins "
@@ -342,16 +346,13 @@ class GridPlanner:
             self._window = (grid, key, crop, w[r0:r1, c0:c1])
         return self._window[2], self._window[3]
 
-    def _lattice_plan(self, grid, w, start, target, goal: Goal, prefix, centre: np.ndarray
+    def _lattice_plan(self, grid, w, start, target, goal: Goal, prefix, around: np.ndarray
                       ) -> PlanResult | None:
-        """A path found on the heading lattice near the centre path ``centre`` (cells),
-        pulled straight with the footprint check."""
+        """A path found on the heading lattice near the cells ``around`` (the centre path
+        with its ends), pulled straight with the footprint check."""
         res = grid.resolution_m
         goal_xy = (target[0] * res + grid.origin_x, target[1] * res + grid.origin_y)
-        ends = np.array([((start[0] - grid.origin_x) / res, (start[1] - grid.origin_y) / res),
-                         target])
-        poses = self.lattice.search(*self._lattice_window(grid, w, np.vstack([centre, ends])),
-                                    start, goal_xy)
+        poses = self.lattice.search(*self._lattice_window(grid, w, around), start, goal_xy)
         if poses is None:
             return None
 
@@ -398,8 +399,7 @@ class GridPlanner:
 
         segs = fit_segments(points, start_psi, goal_psi, self.limits,
                             self.params.min_turn_radius_m if arcs else 0.0, arc_ok, arc_lim,
-                            max_turn_radius_m=self.params.max_turn_radius_m or (
-                                p.max_speed_mps ** 2 / p.max_lateral_accel_mps2))
+                            max_turn_radius_m=self._max_turn_radius_m)
         if self.params.cost_weight <= 0 or self.params.slow_speed_factor >= 1.0:
             return segs
         out = []
