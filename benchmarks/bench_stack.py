@@ -15,7 +15,13 @@ twice: explored (no map) and known (the map as ``--map`` gives it); ``all`` runs
 trip for which the planner finds no way even on the true world counts as an unreachable
 goal (``unreachable_goals``; ``unreachable_reported``: those it said ``partial`` for).
 
+``--no-gps`` runs every scenario indoors: no GPS receiver (``sim.gps.enabled: false``) and
+odometry that drifts as an uncalibrated base's does (``INDOOR_ODOMETRY``), so the pose
+estimator's scan matching is all that corrects the odometry. Every run reports how far the
+estimate strayed from the truth (``max_estimate_error_m``, and the RMS).
+
     python -m benchmarks.bench_stack [--json] [--only NAME] [--seeds N] [--suite S]
+                                     [--no-gps]
 """
 
 from __future__ import annotations
@@ -45,6 +51,10 @@ from robot_io.sim.world import World, load_world
 MIN_GAP_M = 1.6
 #: the free width beside each box in a corridor: the robot slaloms, so it needs room to turn
 CORRIDOR_GAP_M = 2.0
+#: ``--no-gps``: encoders 1 % long and the right one 0.4 % longer than the left (a heading
+#: drift of about half a degree per metre on the default base): what an uncalibrated
+#: differential drive shows in UMBmark-style tests (Borenstein and Feng, 1996)
+INDOOR_ODOMETRY = {"scale_error": 0.01, "wheel_difference": 0.004}
 
 
 @dataclass(frozen=True)
@@ -195,8 +205,17 @@ def building_scenarios(folder: Path) -> list[Scenario]:
     return out
 
 
-def run_one(s: Scenario, seed: int) -> dict:
-    summary = run_stack(s.config, s.world, list(s.goals), s.start,
+def indoors(config: Config) -> Config:
+    """``config`` without GPS (``sim.gps.enabled: false``) on a base whose odometry drifts
+    as an uncalibrated real one does (``INDOOR_ODOMETRY``)."""
+    sim = config.sim
+    return replace(config, sim=replace(sim, gps=replace(sim.gps, enabled=False),
+                                       odometry=replace(sim.odometry, **INDOOR_ODOMETRY)))
+
+
+def run_one(s: Scenario, seed: int, indoor: bool = False) -> dict:
+    config = indoors(s.config) if indoor else s.config
+    summary = run_stack(config, s.world, list(s.goals), s.start,
                         StackOptions(seed=seed, duration_s=s.duration_s, progress=None))
     partial = summary["partial_reported"]
     return {"name": s.name, "mode": s.mode, "reachable": s.reachable,
@@ -207,6 +226,8 @@ def run_one(s: Scenario, seed: int) -> dict:
             "sim_time_s": summary["sim_time_s"], "wall_time_s": summary["wall_time_s"],
             "replans": summary["replans"], "fallbacks": summary["fallbacks"],
             "max_lateral_error_m": summary["max_lateral_error_m"],
+            "max_estimate_error_m": summary["max_estimate_error_m"],
+            "rms_estimate_error_m": summary["rms_estimate_error_m"],
             "plans": summary["plans"], "node_failures": summary["node_failures"],
             "node_cpu_s": summary["node_cpu_s"]}
 
@@ -226,6 +247,9 @@ def suite_figures(rows: list[dict]) -> dict:
         "max_optimal_time_ratio": max(ratios) if ratios else None,
         "median_optimal_time_ratio": statistics.median(ratios) if ratios else None,
         "median_plans": statistics.median(r["plans"] for r in rows),
+        "max_estimate_error_m": max(r["max_estimate_error_m"] for r in rows),
+        "rms_estimate_error_m": round(math.sqrt(statistics.fmean(
+            r["rms_estimate_error_m"] ** 2 for r in rows)), 4),
         "median_real_time_factor": statistics.median(r["real_time_factor"] for r in rows),
         "node_failures": sum(sum(r["node_failures"].values()) for r in rows),
     }
@@ -241,6 +265,9 @@ def main(argv=None) -> dict:
                         default="generated",
                         help="the generated worlds (default), the real buildings (CARMEN "
                              "logs' maps, explored and known: needs the shared data), or both")
+    parser.add_argument("--no-gps", action="store_true",
+                        help="indoors: no GPS receiver, and odometry that drifts (a scale "
+                             "error and unequal wheels); the estimator matches scans")
     args = parser.parse_args(argv)
     with TemporaryDirectory(prefix="bench_buildings_") as folder:
         suite = scenarios(args.seeds) if args.suite != "buildings" else []
@@ -255,7 +282,7 @@ def main(argv=None) -> dict:
         rows = []
         started = time.perf_counter()
         for k, s in chosen:
-            row = run_one(s, seed=k)
+            row = run_one(s, seed=k, indoor=args.no_gps)
             rows.append(row)
             print(f"{s.name:20s} reached {row['reached']}/{row['goals']}  collisions "
                   f"{row['collisions']}  partial {row['partial']!s:5s}  ratio "

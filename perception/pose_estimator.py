@@ -21,16 +21,21 @@ is dead reckoning, its covariance growing as it should.
 
 from __future__ import annotations
 
+import bisect
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from optctl.core.config import param
 from optctl.core.geodesy import geodetic_to_enu
-from optctl.core.messages import FixStatus, GpsFix, PoseEstimate, RawOdometry
+from optctl.core.geometry import compose_poses, relative_pose
+from optctl.core.messages import FixStatus, GpsFix, LaserScan, PoseEstimate, RawOdometry
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
+from perception.scan_localizer import ScanLocalizer
+from perception.scan_matcher import ScanMatcherParams
 
 
 @dataclass(frozen=True)
@@ -75,6 +80,29 @@ class PoseEstimatorParams:
     odom_timeout_s: float = param(0.1, lo=0.0, hi=100.0, open_lo=True,
                                   doc="watchdog: no odometry for this long: publish no "
                                       "pose (a dead-reckoned guess must not look fresh)")
+    scan_matching: str = param("auto", choices=("auto", "on", "off"),
+                               doc="match LIDAR scans against the estimator's own map and "
+                                   "fuse the pose beside odometry, gyro and GPS (indoors "
+                                   "the only correction of the odometry's drift); auto: "
+                                   "on when the run has a LIDAR")
+    scan_match_rate_hz: float = param(10.0, lo=0.0, hi=1000.0, open_lo=True,
+                                      doc="scans matched per second at most (the others "
+                                          "are skipped)")
+    scan_sigma_m: float = param(0.01, lo=0.0, hi=10.0,
+                                doc="added to a match's position uncertainty, 1 sigma: a "
+                                    "floor for a near-degenerate scan (the match's Hessian "
+                                    "already takes each return as only scan_matcher."
+                                    "sigma_m sure)")
+    scan_sigma_rad: float = param(0.003, lo=0.0, hi=1.0,
+                                  doc="the same for its heading")
+    odom_scale_sigma: float = param(0.02, lo=0.0, hi=1.0,
+                                    doc="the wheels' calibration error, a share of the "
+                                        "distance: systematic, it adds up between two scan "
+                                        "matches where per-reading noise averages out")
+    odom_heading_sigma_rad_per_m: float = param(0.01, lo=0.0, hi=1.0,
+                                                doc="the heading drift unequal wheels give, "
+                                                    "per metre travelled, the same way")
+    scan_matcher: ScanMatcherParams = param(default_factory=ScanMatcherParams)
 
 
 X, Y, PSI, V, W, B, GX, GY = range(8)
@@ -88,6 +116,8 @@ MAX_PREDICT_STEP_S = 0.05
 #: wheel travel over an odometry gap faster than this times the wheel limit is not believed
 #: (a counter reset or wrap), and the gap is crossed by the constant-velocity model
 GAP_SPEED_FACTOR = 1.5
+#: how far back the filter's poses are kept, for a scan that arrives after newer odometry
+POSE_HISTORY_S = 1.0
 
 
 class PoseEKF:
@@ -108,6 +138,7 @@ class PoseEKF:
                           p.initial_psi_sigma_rad ** 2, 0.1 ** 2, 0.1 ** 2, 0.01 ** 2,
                           p.gps_bias_sigma_m ** 2, p.gps_bias_sigma_m ** 2])
         self.accepted = 0
+        self.pose_updates = 0
         self.gated = 0
         self.resets = 0
         self._gated_in_row = 0
@@ -225,12 +256,19 @@ class PoseEKF:
     # -- measurements -----------------------------------------------------------------------
     def update_odometry(self, t: float, speed: float, wheel_spin: float,
                         gyro_z: float | None = None) -> str | None:
-        """Wheel speed (m/s), yaw rate from the wheels and, if any, the gyro (rad/s)."""
+        """Wheel speed (m/s), yaw rate from the wheels and, if any, the gyro (rad/s), each
+        the mean over the interval from the filter's time to ``t`` (as cumulative travel
+        gives them). They are fused first and then carry the filter across the interval:
+        predicting first would turn it at the last interval's rate, a heading that lags the
+        truth by the interval times the spin (0.01 rad at 1 rad/s and 100 Hz, enough to
+        rotate what a scan matcher maps)."""
         values = [t, speed, wheel_spin] + ([] if gyro_z is None else [gyro_z])
         if not all(math.isfinite(v) for v in values):
             return self.reject("bad_odometry")
-        if not self.predict(t):
+        if self.t is not None and not t >= self.t:
             return self.reject("odom_time_backwards")
+        if self.t is None:
+            self.t = t
         p = self.params
         rows = [V, W]
         z = [speed, wheel_spin]
@@ -252,6 +290,7 @@ class PoseEKF:
         R = np.diag(r)
         nu, S = self._update(np.array(z), H @ self.x, H, R)
         self._apply(nu, S, H, R)
+        self.predict(t)
         return None
 
     def update_position(self, t: float, east: float, north: float,
@@ -301,6 +340,36 @@ class PoseEKF:
         self.accepted += 1
         return None
 
+    def update_pose(self, pose: tuple[float, float, float], information: np.ndarray,
+                    floor_covariance: np.ndarray) -> str | None:
+        """A pose measurement (x, y, psi) at the filter's time, its information matrix 3x3
+        (zero along what it does not observe: only the observed directions are fused),
+        each direction's variance raised by ``floor_covariance``'s."""
+        if not (all(math.isfinite(v) for v in pose) and np.all(np.isfinite(information))):
+            return self.reject("bad_pose_measurement")
+        values, vectors = np.linalg.eigh(0.5 * (information + information.T))
+        keep = values > 1e-9 * max(float(values.max()), 1e-300)
+        if not keep.any():
+            return self.reject("pose_unobserved")
+        basis = vectors[:, keep]
+        nu = basis.T @ np.array([pose[0] - self.x[X], pose[1] - self.x[Y],
+                                 math.remainder(pose[2] - self.x[PSI], 2 * math.pi)])
+        H = np.zeros((basis.shape[1], N))
+        H[:, :3] = basis.T
+        R = np.diag(1.0 / values[keep]) + basis.T @ floor_covariance @ basis
+        self._apply(nu, H @ self.P @ H.T + R, H, R)
+        self.pose_updates += 1
+        return None
+
+    def add_odometry_drift(self, distance_m: float) -> None:
+        """The systematic odometry error over ``distance_m`` travelled since the last
+        absolute measurement (``odom_scale_sigma`` along the heading, and
+        ``odom_heading_sigma_rad_per_m``), as a pose graph's odometry edge carries it."""
+        p = self.params
+        along = np.array([math.cos(self.x[PSI]), math.sin(self.x[PSI])])
+        self.P[:2, :2] += (p.odom_scale_sigma * distance_m) ** 2 * np.outer(along, along)
+        self.P[PSI, PSI] += (p.odom_heading_sigma_rad_per_m * distance_m) ** 2
+
     def pose(self, t: float | None = None) -> PoseEstimate:
         """The estimate, predicted to ``t`` without changing the filter."""
         x, P = self.x, self.P
@@ -321,21 +390,33 @@ class PoseEKF:
 
 
 class PoseEstimatorNode(Node):
-    """Seed node "PSO": fuses the cRIO's wheel odometry and gyro with GPS fixes."""
+    """Seed node "PSO": fuses the cRIO's wheel odometry and gyro with GPS fixes and, with a
+    ``localizer``, the poses of LIDAR scans matched against its map (``scan``)."""
 
     def __init__(self, params: PoseEstimatorParams, robot: RobotProfile, *,
                  datum: tuple[float, float] | None = None,
                  start: tuple[float, float, float] | None = None,
+                 localizer: ScanLocalizer | None = None,
                  odom_topic: str = "odom_raw", gps_topic: str = "gps/fix",
-                 pose_topic: str = "pose_actual", name: str = "pose_estimator"):
+                 scan_topic: str = "scan", pose_topic: str = "pose_actual",
+                 name: str = "pose_estimator"):
         """``datum``: the map frame's (latitude, longitude), None: the first fix; ``start``:
-        the pose the robot is known to start at, used unless ``params`` give one."""
+        the pose the robot is known to start at, used unless ``params`` give one;
+        ``localizer``: scan matching against its map (None: no scan matching)."""
         super().__init__(name, rate_hz=params.rate_hz)
         self.params = params
         self.ekf = PoseEKF(params, robot, start)
         self.wheel_limit_mps = robot.max_wheel_speed_mps
         self.odom_in = self.subscribe(odom_topic, RawOdometry, depth=200)
         self.gps_in = self.subscribe(gps_topic, GpsFix, depth=20)
+        self.localizer = localizer
+        self.scan_in = self.subscribe(scan_topic, LaserScan, depth=20) if localizer else None
+        self.scan_floor = np.diag([params.scan_sigma_m ** 2, params.scan_sigma_m ** 2,
+                                   params.scan_sigma_rad ** 2])
+        self._last_matched_s = -math.inf
+        self._travel_since_match_m = 0.0
+        #: (time, x, y, psi) of the filter after each odometry update, POSE_HISTORY_S back
+        self._history: deque[tuple[float, float, float, float]] = deque()
         self.pose_out = self.advertise(pose_topic, PoseEstimate)
         self.datum: tuple[float, float] | None = None if datum is None else tuple(datum)
         self._last_odom: RawOdometry | None = None
@@ -358,12 +439,16 @@ class PoseEstimatorNode(Node):
                 self.ekf.reject("fix_without_odometry")
             fixes = []
         events += [(m.stamp, 1, m) for m in fixes]
+        if self.scan_in is not None:
+            events += [(m.stamp, 2, m) for m in self.scan_in.take() if odom_fresh]
         events.sort(key=lambda e: (e[0] if math.isfinite(e[0]) else -math.inf, e[1]))
         for _, kind, message in events:
             if kind == 0:
                 self.on_odometry(message)
-            else:
+            elif kind == 1:
                 self.on_fix(message)
+            else:
+                self.on_scan(message)
         if self.ekf.t is not None and odom_fresh:
             self.pose_out.publish(self.ekf.pose(max(now, self.ekf.t)))
 
@@ -396,6 +481,53 @@ class PoseEstimatorNode(Node):
         gyro = m.gyro_z if math.isfinite(m.gyro_z) else None
         self.ekf.update_odometry(m.stamp, 0.5 * (left + right), (right - left) / self.ekf.track_m,
                                  gyro)
+        if self.localizer is not None and self.ekf.t is not None:
+            if dt is not None:
+                self._travel_since_match_m += abs(0.5 * (left + right)) * dt
+            self._history.append((self.ekf.t, *map(float, self.ekf.x[:3])))
+            while self._history[0][0] < self.ekf.t - POSE_HISTORY_S:
+                self._history.popleft()
+
+    def _pose_at(self, t: float) -> tuple[float, float, float] | None:
+        """The filter's pose at ``t`` (now, ahead: predicted; back: from the history)."""
+        if t >= self.ekf.t:
+            self.ekf.predict(t)
+            return tuple(map(float, self.ekf.x[:3]))
+        times = [h[0] for h in self._history]
+        k = bisect.bisect_left(times, t)
+        if k == 0 or k == len(times):
+            return None
+        (t0, *a), (t1, *b) = self._history[k - 1], self._history[k]
+        f = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
+        return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]),
+                a[2] + f * math.remainder(b[2] - a[2], 2 * math.pi))
+
+    def on_scan(self, scan: LaserScan) -> None:
+        """Match every scan ``1 / scan_match_rate_hz`` apart against the localizer's map,
+        fuse the pose, and integrate the scan at the pose the filter then has. A scan older
+        than the filter (it came after newer odometry) moves the filter by its correction
+        of the pose back then."""
+        if not math.isfinite(scan.stamp):
+            self.ekf.reject("bad_scan")
+            return
+        if self.ekf.t is None or scan.stamp - self._last_matched_s < \
+                1.0 / self.params.scan_match_rate_hz - 1e-9:
+            return
+        then = self._pose_at(scan.stamp)
+        if then is None:
+            self.ekf.reject("stale_scan")
+            return
+        self._last_matched_s = scan.stamp
+        self.ekf.add_odometry_drift(self._travel_since_match_m)
+        self._travel_since_match_m = 0.0
+        now = tuple(map(float, self.ekf.x[:3]))
+        result = self.localizer.match(scan, then, self.ekf.P[:3, :3])
+        if result.accepted:
+            self.ekf.update_pose(compose_poses(now, relative_pose(then, result.pose)),
+                                 result.information, self.scan_floor)
+        # where the scan was taken, as the filter now sees it
+        after = compose_poses(tuple(map(float, self.ekf.x[:3])), relative_pose(now, then))
+        self.localizer.integrate(scan, after)
 
     def on_fix(self, fix: GpsFix) -> None:
         if fix.status == FixStatus.NO_FIX:

@@ -119,13 +119,18 @@ class ScanMatcherParams:
 @dataclass(frozen=True)
 class MatchResult:
     """The pose of a scan (the prediction when rejected) and its 3x3 covariance over (x, y,
-    yaw) in m² and rad²; ``score`` is the mean likelihood of the returns at that pose."""
+    yaw) in m² and rad²; ``score`` is the mean likelihood of the returns at that pose.
+
+    ``covariance`` is the posterior's, the prediction's prior included; ``information``
+    is what the scan alone says (its 3x3 information matrix, zero along the directions it
+    does not observe; None when rejected), for a filter that brings its own prior."""
 
     pose: tuple[float, float, float]
     covariance: np.ndarray
     score: float
     accepted: bool
     reason: str | None = None  # why it was rejected
+    information: np.ndarray | None = None
 
 
 class LikelihoodField:
@@ -389,6 +394,7 @@ class ScanMatcher:
                 wrap_angle(predicted[2] + float(change[2])))
         rest = np.eye(3) - keep
         covariance = rest @ np.linalg.inv(normal) @ rest.T + keep @ prior_covariance @ keep.T
+        observed = rest.T @ (normal - information) @ rest  # the returns' share, seen only
         world = points_to_world(points, pose)
         d, _, _ = field.sample(world[:, 0], world[:, 1])
         score = float(np.mean(np.exp(-0.5 * (d / p.sigma_m) ** 2)))
@@ -400,4 +406,5 @@ class ScanMatcher:
             return MatchResult(predicted, prior_covariance, score, False, "weak_match")
         if float(change @ information @ change) > p.gate_chi2:
             return MatchResult(predicted, prior_covariance, score, False, "gated")
-        return MatchResult(pose, covariance, score, True)
+        return MatchResult(pose, covariance, score, True,
+                           information=0.5 * (observed + observed.T))

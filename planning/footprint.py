@@ -33,6 +33,10 @@ from optctl.core.messages import CSpaceGrid, PathSegment, SegType
 from planning import segments as sg
 from planning.grid_search import disk_offsets, footprint_hits
 
+#: a guard rollout travelling less than this (what a pose estimate at rest reads as
+#: speed, braked) is a spin in place
+SPIN_IN_PLACE_M = 0.01
+
 
 def padded(polygon: Sequence[tuple[float, float]], pad_m: float) -> np.ndarray:
     """A convex polygon with every edge moved ``pad_m`` outward (corners stay sharp)."""
@@ -238,9 +242,9 @@ class FootprintPolicy:
         obstacle? (See :meth:`body_hits` for the poses and ``forward``.)
 
         ``from_robot`` says the motion starts where the robot is, and brings in the escape
-        rule where the padded footprint already touches there, or (a bounded ``escape_m``:
-        a path) in the spin the motion begins with (a map update, or the estimate moved):
-        the padding cannot be kept, but the robot may not get closer. For
+        rule where the padded footprint already touches there, or in the spin on the spot
+        the motion begins with (a path's first spin, or a guard rollout that never leaves
+        the spot): the padding cannot be kept, but the robot may not get closer. For
         the first ``escape_m`` of the motion the footprint with the most padding that fits
         at the start must fit; if even the bare body touches, the motion is blocked where it
         is, unless the policy lets a touching robot leave (``touching_may_leave``, the
@@ -256,12 +260,16 @@ class FootprintPolicy:
             return out  # nothing touches (the common case): no escape to work out
         travelled = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poses[:, :2],
                                                                        axis=0).T))])
-        # where the robot is: its pose and, for a path (a bounded escape), the spin it may
-        # begin with there (a padded body that fits only at the one heading it stands at
-        # must still turn). An unbounded escape (the guard's rollouts) keeps to the pose:
-        # a turn that brings the padding in must not shrink it for the whole rollout
-        pivot = (int(np.searchsorted(travelled, 1e-9, side="right"))
-                 if math.isfinite(self.escape_m) else 1)
+        # where the robot is: its pose and the spin it may begin with there (a padded body
+        # that fits only at the one heading it stands at must still turn). For a path (a
+        # bounded escape) that is the spin the path begins with; an unbounded escape (the
+        # guard's rollouts) takes only a rollout that never leaves the spot (a spin from
+        # rest, as the path's): a turn within a motion that travels must not shrink the
+        # padding for the whole rollout
+        if math.isfinite(self.escape_m):
+            pivot = int(np.searchsorted(travelled, 1e-9, side="right"))
+        else:
+            pivot = len(poses) if travelled[-1] <= SPIN_IN_PLACE_M else 1
         if not out[:pivot].any():
             return out
         n = int(np.searchsorted(travelled, self.escape_m, side="right"))

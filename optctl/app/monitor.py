@@ -69,6 +69,8 @@ class RunMonitor:
     has_truth: bool = False
     pose: PoseEstimate | None = None
     max_estimate_error_m: float = 0.0  # pose estimate vs. the simulator's truth
+    estimate_error_sq_sum: float = 0.0  # of the same, per estimate: for the RMS
+    estimates: int = 0
     max_tracking_error_m: float = 0.0  # the estimate's lateral offset: what steering sees
 
     def attach(self, bus: Bus) -> RunMonitor:
@@ -97,11 +99,17 @@ class RunMonitor:
         """Without a simulator (replay, hardware) the estimate stands in for the truth."""
         self.pose = pose
         if self.has_truth and pose.is_finite and self.truth is not None:
-            self.max_estimate_error_m = max(self.max_estimate_error_m, math.hypot(
-                pose.x - self.truth.x, pose.y - self.truth.y))
+            error = math.hypot(pose.x - self.truth.x, pose.y - self.truth.y)
+            self.max_estimate_error_m = max(self.max_estimate_error_m, error)
+            self.estimate_error_sq_sum += error * error
+            self.estimates += 1
         if not self.has_truth and pose.is_finite:
             self._observe(GroundTruth(pose.stamp, pose.x, pose.y, pose.psi, pose.speed,
                                       pose.spin))
+
+    @property
+    def rms_estimate_error_m(self) -> float:
+        return math.sqrt(self.estimate_error_sq_sum / self.estimates) if self.estimates else 0.0
 
     def _crawler(self, state: CrawlerState) -> None:
         self.crawler = state

@@ -27,6 +27,7 @@ from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
 from perception.lidar_mapper import LidarMapperNode, LidarMapperParams
 from perception.pose_estimator import PoseEstimatorNode, PoseEstimatorParams
+from perception.scan_localizer import ScanLocalizer, localization_mapper
 from perception.sonar_mapper import SonarMapperNode, SonarMapperParams
 from perception.static_map import StaticMapNode, StaticMapParams
 from perception.vision.mapper import VisionMapperNode, VisionMapperParams
@@ -106,7 +107,8 @@ NODE_FACTORIES: dict[str, Callable[[Config, RunContext], Node]] = {
     "static_map": lambda c, run: StaticMapNode(c.static_map, read_prior_map(c.static_map),
                                                c.lidar_mapper.grid, c.robot),
     "pose_estimator": lambda c, run: PoseEstimatorNode(c.pose_estimator, c.robot,
-                                                       datum=run.datum(c), start=run.start),
+                                                       datum=run.datum(c), start=run.start,
+                                                       localizer=scan_localizer(c, run)),
     "lidar_mapper": lambda c, run: LidarMapperNode(c.lidar_mapper, c.robot),
     "sonar_mapper": lambda c, run: SonarMapperNode(c.sonar_mapper, c.robot),
     "vision_mapper": lambda c, run: VisionMapperNode(c.vision_mapper, c.robot,
@@ -128,6 +130,21 @@ NODE_FACTORIES: dict[str, Callable[[Config, RunContext], Node]] = {
                                                          c.collision_guard.padding_steps)),
 }
 STACK_NODES = tuple(NODE_FACTORIES)
+
+
+def scan_localizer(config: Config, run: RunContext) -> ScanLocalizer | None:
+    """The pose estimator's scan matching (``pose_estimator.scan_matching``; auto: on when
+    the run has a LIDAR), its map about the start; None: off."""
+    mode = config.pose_estimator.scan_matching
+    lidar = config.drivers.lidar != "none"
+    if mode == "on" and not lidar:
+        raise UserError("pose_estimator.scan_matching is on but drivers.lidar is none: "
+                        "there are no scans to match")
+    if mode == "off" or not lidar:
+        return None
+    center = (0.0, 0.0) if run.start is None else tuple(run.start[:2])
+    return ScanLocalizer(localization_mapper(config.lidar_mapper, config.robot, center),
+                         config.pose_estimator.scan_matcher)
 
 
 def read_prior_map(params: StaticMapParams):

@@ -213,6 +213,7 @@ def summarize(stack: Stack, config: Config, sim_time_s: float, wall_s: float) ->
         "max_lateral_error_m": round(monitor.max_lateral_error_m, 4),
         "max_tracking_error_m": round(monitor.max_tracking_error_m, 4),
         "max_estimate_error_m": round(monitor.max_estimate_error_m, 4),
+        "rms_estimate_error_m": round(monitor.rms_estimate_error_m, 4),
         "replans": monitor.replans,
         "plans": monitor.plans,
         "optimal_time_ratio": None if ratio is None else round(ratio, 3),

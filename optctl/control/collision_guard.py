@@ -29,7 +29,9 @@ stop left). The footprint is padded (``footprint_padding_m``: what the estimate 
 off by); the policy's escape rule lets a robot inside its padding already move on but not
 get closer, and one whose bare body the map shows touching (pushed, or the map moved) take
 a command that gets it clear and keeps it clear; such a way out is rolled out with the
-command held ``escape_s``.
+command held ``escape_s``. A spin on the spot from rest keeps the padding that fits its
+whole sweep, as the first spin of a path does in the planner's check: in a gap where only
+the bare body turns, a padding the guard insisted on would hold the robot there for good.
 
 On an overloaded computer the commands come late: a command then drives the base until the
 next one, and the pose it is judged from is already old. The rollout holds a command for

@@ -60,6 +60,9 @@ _FLOAT_12 = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?
 SafeLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12,
                                  list("-+.0123456789"))
 
+#: words YAML 1.1 reads as booleans and YAML 1.2 as strings (``scan_matching: off``)
+YAML_11_BOOLEAN_WORDS = frozenset({"on", "off", "yes", "no", "y", "n"})
+
 
 class ConfigError(UserError):
     """A configuration value the schema does not accept."""
@@ -183,6 +186,9 @@ class _Reader:
                 raise self.error(key, f"expected a finite number, got {raw!r}", node)
             return float(raw)
         if hint is str:
+            if isinstance(raw, bool) and isinstance(node, yaml.ScalarNode) and \
+                    node.value.lower() in YAML_11_BOOLEAN_WORDS:
+                return node.value  # YAML 1.2: ``off`` is the string it reads as
             if not isinstance(raw, str):
                 raise self.error(key, f"expected a string, got {raw!r}", node)
             return raw

@@ -34,6 +34,7 @@ class SimSonarParams:
 
 @dataclass(frozen=True)
 class SimGpsParams:
+    enabled: bool = param(True, doc="false: no receiver (indoors; as drivers.gps: none)")
     rate_hz: float = param(1.0, lo=0.0, hi=20.0, open_lo=True)
     noise_m: float = param(0.5, lo=0.0, hi=100.0,
                            doc="white noise per axis, 1 sigma (the fix-to-fix jitter)")
@@ -52,6 +53,14 @@ class SimOdometryParams:
     wheel_noise: float = param(0.01, lo=0.0, hi=1.0, doc="relative wheel-speed noise")
     gyro_noise_radps: float = param(0.005, lo=0.0, hi=1.0)
     gyro_bias_radps: float = param(0.002, lo=-1.0, hi=1.0)
+    scale_error: float = param(0.0, lo=-0.5, hi=0.5,
+                               doc="both encoders read this share more travel than the "
+                                   "wheels made (a worn tyre, a wrong wheel radius): an "
+                                   "error that grows with the distance driven")
+    wheel_difference: float = param(0.0, lo=-0.5, hi=0.5,
+                                    doc="the right encoder reads this share more than the "
+                                        "left (unequal wheel diameters): a heading drift "
+                                        "of wheel_difference / track rad per metre")
 
 
 @dataclass(frozen=True)

@@ -170,7 +170,9 @@ class SimOdometry(Node):
     """Wheel encoders and a yaw gyro, as the base controller (the "cRIO") reports them.
 
     Encoder travel is the wheels' true rotation (no slip: slip is what odometry cannot
-    see) times ``1 + wheel_noise·N(0,1)`` per interval; the gyro reads the true spin plus
+    see) times ``1 + wheel_noise·N(0,1)`` per interval and the wheel's calibration error
+    (``scale_error`` on both, ``wheel_difference`` between them: the systematic errors
+    that make a real base's dead reckoning drift); the gyro reads the true spin plus
     ``gyro_bias_radps`` plus white noise.
     """
 
@@ -183,6 +185,9 @@ class SimOdometry(Node):
         self.rng = rng
         s = model.state
         self._true = (s.left_distance_m, s.right_distance_m)
+        #: each encoder's reading per metre of true travel
+        self.left_scale = 1.0 + params.scale_error - params.wheel_difference / 2
+        self.right_scale = 1.0 + params.scale_error + params.wheel_difference / 2
         self.left_m = 0.0
         self.right_m = 0.0
         self.out = self.advertise(topic, RawOdometry)
@@ -194,10 +199,10 @@ class SimOdometry(Node):
         d_left = s.left_distance_m - self._true[0]
         d_right = s.right_distance_m - self._true[1]
         self._true = (s.left_distance_m, s.right_distance_m)
-        self.left_m += d_left * (1.0 + p.wheel_noise * n[0])
-        self.right_m += d_right * (1.0 + p.wheel_noise * n[1])
+        self.left_m += d_left * self.left_scale * (1.0 + p.wheel_noise * n[0])
+        self.right_m += d_right * self.right_scale * (1.0 + p.wheel_noise * n[1])
         self.out.publish(RawOdometry(
             stamp=now, left_distance_m=self.left_m, right_distance_m=self.right_m,
-            left_speed_mps=s.left_speed_mps * (1.0 + p.wheel_noise * n[2]),
-            right_speed_mps=s.right_speed_mps * (1.0 + p.wheel_noise * n[3]),
+            left_speed_mps=s.left_speed_mps * self.left_scale * (1.0 + p.wheel_noise * n[2]),
+            right_speed_mps=s.right_speed_mps * self.right_scale * (1.0 + p.wheel_noise * n[3]),
             gyro_z=s.spin + p.gyro_bias_radps + p.gyro_noise_radps * n[4]))

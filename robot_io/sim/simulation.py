@@ -126,7 +126,7 @@ def build_simulation(world: World, profile: RobotProfile, params: SimParams, see
     if "sonar" in sensors:
         sim.sonar = SimSonar(params.sonar, profile, world, model, rngs["sonar"])
         sim.nodes.append(sim.sonar)
-    if "gps" in sensors:
+    if "gps" in sensors and params.gps.enabled:
         sim.gps = SimGps(params.gps, profile, model, rngs["gps"], datum=sim.datum)
         sim.nodes.append(sim.gps)
     return sim

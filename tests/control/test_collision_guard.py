@@ -102,9 +102,22 @@ def test_a_turn_into_a_wall_at_speed_is_braked_to_rest_short_of_it():
     assert cruising.min() > 0.95  # it was really going 1 m/s when the turn came
     assert sim.collisions == 0
     assert guard.stops + guard.spin_only > 0
-    assert np.all(np.abs(speed[t > 6.0]) < 0.01)  # held at rest, not creeping on
     # and it did turn toward the wall before stopping (the guard let the free part through)
     assert track[-1, 3] < -0.1
+    # at rest it may still turn on the spot (its padding shrinking as a path's first spin
+    # may) and edge on keeping the clearance it has, but not drive on: it ends at rest
+    # within its padding of where it stopped, the bare body never on the wall
+    assert abs(speed[-1]) < 0.01
+    moved = np.hypot(*(track[-1, 1:3] - track[t == rest][0, 1:3]))
+    assert moved < PROFILE.footprint_padding_m
+    assert min(bare_clearance(*pose) for pose in track[:, 1:4]) > 0.0
+
+
+def bare_clearance(x: float, y: float, psi: float) -> float:
+    """How far the bare footprint at (x, y, psi) is from the top of wall_world's wall."""
+    corners = np.asarray(PROFILE.footprint, dtype=float)
+    return float(np.min(y + corners[:, 0] * math.sin(psi) + corners[:, 1] * math.cos(psi))
+                 - 0.1)
 
 
 def test_inside_the_padding_the_robot_keeps_its_clearance_and_touching_only_leaves():
@@ -132,6 +145,31 @@ def test_inside_the_padding_the_robot_keeps_its_clearance_and_touching_only_leav
     away = PoseEstimate(0.0, 5.0, 0.35, math.pi / 2)
     out, why = guard.guard(VelocityCommand(0.0, 0.5, 0.0), away, grid)
     assert why == "" and out.speed == 0.5
+
+
+def test_from_rest_a_spin_on_the_spot_may_give_up_padding_but_a_moving_turn_may_not():
+    """The planner starts a path with a spin on the spot where only the bare body fits the
+    whole turn (a tight gap); the guard lets that spin through, as the path's check did, or
+    the robot stands there until the run times out (BARN worlds 231, 237). A turn that
+    travels keeps the padding, and a spin that would put the bare body on the wall is
+    still stopped."""
+    world = wall_world()
+    grid = true_cspace(world)
+    guard = CollisionGuard(CollisionGuardParams(hold_s=0.5), PROFILE)
+    # heading -0.5: the padded body fits; spinning right swings the 0.7 m nose toward the
+    # wall: the padded body would meet it (by up to 0.04 m), the bare one stays 0.09 clear
+    at_rest = PoseEstimate(0.0, 5.0, 0.95, -0.5)
+    out, why = guard.guard(VelocityCommand(0.0, 0.0, -2.0), at_rest, grid)
+    assert why == "" and out.spin == -2.0
+    out, why = guard.guard(VelocityCommand(0.0, 0.3, -2.0), at_rest, grid)
+    assert why == "spin_only" and (out.speed, out.spin) == (0.0, -2.0)
+    rolling = PoseEstimate(0.0, 5.0, 0.95, -0.5, speed=0.3)
+    out, why = guard.guard(VelocityCommand(0.0, 0.0, -2.0), rolling, grid)
+    assert why == "stop"
+    # 0.1 m closer the bare nose would reach the wall
+    out, why = guard.guard(VelocityCommand(0.0, 0.0, -2.0),
+                           PoseEstimate(0.0, 5.0, 0.85, -0.5), grid)
+    assert why == "stop"
 
 
 class PopUp(Node):

@@ -160,6 +160,16 @@ def test_integers_stay_integers_and_words_stay_words():
         load_text("robot:\n  max_accel_mps2: 1e\n", Config, base=Config())
 
 
+@pytest.mark.parametrize("text", ["off", "on"])
+def test_yaml_1_1_boolean_words_are_the_strings_yaml_1_2_reads(text):
+    config = load_text(f"pose_estimator:\n  scan_matching: {text}\n", Config, base=Config())
+    assert config.pose_estimator.scan_matching == text
+    with pytest.raises(ConfigError, match="must be one of auto, on, off, got 'Off'"):
+        load_text("pose_estimator:\n  scan_matching: Off\n", Config, base=Config())
+    with pytest.raises(ConfigError, match="expected a string, got True"):
+        load_text("pose_estimator:\n  scan_matching: true\n", Config, base=Config())
+
+
 def test_unknown_key_near_a_real_one_says_did_you_mean():
     with pytest.raises(ConfigError) as caught:
         load_text("robot:\n  max_sped_mps: 1.0\n", Config, "r.yaml", base=Config())

@@ -152,20 +152,49 @@ def test_lat_lon_round_trip_and_scale():
     assert math.radians(lon1 - lon0) * parallel_radius == pytest.approx(100.0, abs=1e-3)
 
 
-def test_odometry_reports_wheel_travel_and_gyro_bias():
-    config = Config()
-    odo = dataclasses.replace(config.sim.odometry, wheel_noise=0.0, gyro_noise_radps=0.0,
-                              gyro_bias_radps=0.01)
+def _drive_odometry(steps: int, speed: float, spin: float, **odometry):
+    """The model driven at (``speed``, ``spin``) for ``steps`` of 0.02 s under noiseless
+    encoders with ``odometry``'s settings; the model and the last report."""
+    odo = dataclasses.replace(Config().sim.odometry, wheel_noise=0.0, **odometry)
     model = DiffDriveModel(PROFILE, lag_s=0.0)
     node = SimOdometry(odo, PROFILE, model, np.random.default_rng(0))
     out = _capture(node)
-    for k in range(100):
-        model.step(0.02, 0.4, 0.2)
+    for k in range(steps):
+        model.step(0.02, speed, spin)
         node.step((k + 1) * 0.02)
-    last = out[-1]
+    return model, out[-1]
+
+
+def test_odometry_reports_wheel_travel_and_gyro_bias():
+    model, last = _drive_odometry(100, 0.4, 0.2, gyro_noise_radps=0.0, gyro_bias_radps=0.01)
     assert last.left_distance_m == pytest.approx(model.state.left_distance_m, abs=1e-12)
     assert last.right_distance_m == pytest.approx(model.state.right_distance_m, abs=1e-12)
     assert last.gyro_z == pytest.approx(model.state.spin + 0.01, abs=1e-12)
+
+
+def test_odometry_calibration_errors_make_dead_reckoning_drift_as_a_real_base_does():
+    """A 1 % scale error and a 0.5 % wheel difference: driving straight for about 10 m the
+    encoders read 1 % more and a turn of 0.005 / track rad per metre, what a base with a
+    worn or unequal tyre reports."""
+    model, last = _drive_odometry(1000, 0.5, 0.0, scale_error=0.01, wheel_difference=0.005)
+    true = model.state.left_distance_m
+    assert true == pytest.approx(model.state.right_distance_m) and true > 9.5
+    travel = (last.left_distance_m + last.right_distance_m) / 2
+    turn = (last.right_distance_m - last.left_distance_m) / PROFILE.track_width_m
+    assert travel == pytest.approx(1.01 * true, rel=1e-9)
+    assert turn == pytest.approx(0.005 * true / PROFILE.track_width_m, rel=1e-6)
+    assert last.right_speed_mps - last.left_speed_mps == pytest.approx(
+        0.005 * model.state.left_speed_mps, rel=1e-6)
+
+
+def test_a_simulation_with_gps_disabled_has_no_receiver():
+    config = Config()
+    indoor = dataclasses.replace(config.sim, gps=dataclasses.replace(config.sim.gps,
+                                                                     enabled=False))
+    sim = build_simulation(load_world("igvc"), config.robot, indoor, seed=0)
+    assert sim.gps is None
+    assert not any(type(node).__name__ == "SimGps" for node in sim.nodes)
+    assert build_simulation(load_world("igvc"), config.robot, config.sim).gps is not None
 
 
 def _scan_log(seed):

@@ -70,14 +70,14 @@ def test_barn_worlds_are_the_challenges_and_scored_by_its_formula(shared_data):
 
 
 def test_the_jackal_crosses_a_barn_field_the_plain_stack_cannot(shared_data):
-    """A BARN world whose way through is a 0.85 m gap reached by turns (the padded body is
-    0.62 x 0.53 m): the stack with the footprint-exact lattice and the MPC gets through
-    briskly, without a contact; the baseline beside it in ``bench_barn`` (centre paths
-    only, pure pursuit) finds no way its footprint fits and says so."""
+    """A BARN world whose way through only the footprint-exact lattice finds (the padded
+    body is 0.62 x 0.53 m): the stack with it and the MPC gets through briskly, without a
+    contact; the baseline beside it in ``bench_barn`` (centre paths only, pure pursuit)
+    finds no way its footprint fits and says so."""
     from benchmarks import bench_barn
     from optctl.app.registry import load_config
 
-    (barn,) = [w for w in bench_barn.load_worlds(shared_data / "barn") if w.index == 243]
+    (barn,) = [w for w in bench_barn.load_worlds(shared_data / "barn") if w.index == 297]
     config = load_config(bench_barn.CONFIG)
     ours = bench_barn.run_one(barn, config, seed=0)
     assert ours["reached"] and not ours["collision"]

@@ -38,17 +38,14 @@ from optctl.core.output import emit, output_file
 from optctl.core.robot import MountPose, RobotProfile
 from perception.grid import GridParams
 from perception.lidar_mapper import LidarMapper, LidarMapperParams
-from perception.scan_matcher import LikelihoodField, ScanMatcher, ScanMatcherParams
+from perception.scan_localizer import SURVEY_MISS, ScanLocalizer
+from perception.scan_matcher import ScanMatcherParams
 from robot_io.drivers import laser_log_format
 from robot_io.formats import urg
 from robot_io.formats.carmen import CarmenLog
 from robot_io.formats.map_server import write_map_yaml
 
 HOLD_OUT_EVERY = 10
-#: offline survey maps: a return outweighs ~28 free passes, so people walking through a
-#: log fade while every surface seen a few times stays (ACES: 0.953 of held-back endpoints
-#: explained, against 0.863 with the live mapper's -0.4 that clears people at once)
-SURVEY_MISS = -0.03
 #: the largest range of a log is its "no return" code when at least this share of beams
 #: reads it (SICK logs: 81.83 or 81.91 m; ACES: 50 m)
 NO_RETURN_SHARE = 0.001
@@ -112,19 +109,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
 
 
-class Localizer:
-    """Scan-to-map localization along a log's odometry (see the module's notes). It owns
-    the matcher and the likelihood field; the mapper owns the map and is fed the poses this
-    returns."""
+class Localizer(ScanLocalizer):
+    """Scan-to-map localization along a log's odometry (see the module's notes); the
+    mapper is the localizer's map and is fed the poses this returns."""
 
     def __init__(self, mapper: LidarMapper, params: ScanMatcherParams):
-        self.mapper = mapper
-        self.matcher = ScanMatcher(params)
-        self.field = LikelihoodField(mapper.grid, params.max_distance_m)
+        super().__init__(mapper, params)
         self.last: tuple | None = None  # (odometry pose, localized pose) of the last scan
         self.poses: list[tuple[float, float, float]] = []
-        self.rejected: dict[str, int] = {}
-        self.match_s = self.field_s = 0.0
 
     def locate(self, scan, odometry_pose) -> tuple[float, float, float]:
         """The scan's localized pose (the prediction when the match is rejected)."""
@@ -132,31 +124,10 @@ class Localizer:
             relative_pose(self.last[0], odometry_pose)
         predicted = odometry_pose if self.last is None else compose_poses(self.last[1],
                                                                           increment)
-        start = time.perf_counter()
-        result = self.matcher.match(self.matcher.points(scan), predicted, self.field,
-                                    self.matcher.prior_covariance(increment))
-        self.match_s += time.perf_counter() - start
-        if not result.accepted:
-            self.rejected[result.reason] = self.rejected.get(result.reason, 0) + 1
-        self.last = (odometry_pose, result.pose)
-        self.poses.append(result.pose)
-        return result.pose
-
-    def integrate(self, scan, pose) -> str | None:
-        """Integrate into the map, then bring the field up to date where the scan reached."""
-        reason = self.mapper.integrate(scan, pose)
-        start = time.perf_counter()
-        if self.mapper.changed_box is not None:
-            self.field.update(*self.mapper.changed_box)
-        self.field_s += time.perf_counter() - start
-        return reason
-
-    def figures(self) -> dict:
-        matches = len(self.poses)
-        return {"matches": matches, "matches_rejected": sum(self.rejected.values()),
-                "matches_rejected_by_reason": dict(sorted(self.rejected.items())),
-                "matches_per_s": matches / self.match_s if self.match_s > 0 else float("inf"),
-                "field_update_ms": 1e3 * self.field_s / max(1, self.mapper.scans)}
+        pose = self.match(scan, predicted, self.matcher.prior_covariance(increment)).pose
+        self.last = (odometry_pose, pose)
+        self.poses.append(pose)
+        return pose
 
 
 def survey_mapper(scans: list, resolution_m: float,

@@ -1,0 +1,142 @@
+"""The pose estimator indoors: no GPS, odometry that drifts, scans matched against the
+estimator's own map (closed loop in the simulator), and the EKF pieces that carry it."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from optctl.app.registry import Config, RunContext, scan_localizer
+from optctl.core.errors import UserError
+from optctl.core.executors import SimExecutor
+from optctl.core.messages import PoseEstimate, VelocityCommand
+from optctl.core.node import Node
+from perception.pose_estimator import PoseEKF, PoseEstimatorNode, PoseEstimatorParams
+from perception.scan_localizer import ScanLocalizer, localization_mapper
+from robot_io.sim.scene import Box, Pose2D, Wall
+from robot_io.sim.simulation import build_simulation
+from robot_io.sim.world import World
+
+#: an uncalibrated base: encoders 1 % long, the right one 0.4 % longer than the left
+DRIFT = {"scale_error": 0.01, "wheel_difference": 0.004}
+
+
+class Square(Node):
+    """A full turn on the spot (a map's first sweep), then laps of an 8 m square: straight
+    legs, where unequal wheels pull the heading and the gyro bias the filter learns, and
+    quarter turns on the spot."""
+
+    LEG_S, TURN_S = 10.0, math.pi / 2
+
+    def __init__(self):
+        super().__init__("square", rate_hz=20.0)
+        self.out = self.advertise("cmd_vel", VelocityCommand)
+
+    def step(self, now):
+        if now < 2 * math.pi:
+            speed, spin = 0.0, 1.0
+        else:
+            phase = (now - 2 * math.pi) % (self.LEG_S + self.TURN_S)
+            speed, spin = (0.8, 0.0) if phase < self.LEG_S else (0.0, 1.0)
+        self.out.publish(VelocityCommand(now, speed, spin))
+
+
+def room() -> World:
+    corners = [(-7, -3), (7, -3), (7, 9), (-7, 9)]
+    walls = [Wall(start=a, end=b, thickness_m=0.2)
+             for a, b in zip(corners, corners[1:] + corners[:1], strict=True)]
+    boxes = [Box(x=0.0, y=3.0, size=(1.5, 1.5)), Box(x=6.0, y=2.0, size=(0.8, 0.8)),
+             Box(x=-2.0, y=8.2, size=(1.2, 0.6), yaw=0.5)]
+    return World(name="room", walls=walls, boxes=boxes, start=Pose2D(-4.0, -1.0, 0.0),
+                 bounds=(-8.0, -4.0, 8.0, 10.0))
+
+
+def drive_indoors(matching: bool, duration_s: float = 100.0, seed: int = 3):
+    config = Config()
+    sim_params = dataclasses.replace(config.sim, odometry=dataclasses.replace(
+        config.sim.odometry, **DRIFT), gps=dataclasses.replace(config.sim.gps, enabled=False))
+    world = room()
+    sim = build_simulation(world, config.robot, sim_params, seed=seed,
+                           sensors=("odometry", "lidar"))
+    localizer = ScanLocalizer(localization_mapper(config.lidar_mapper, config.robot, (-4.0, -1.0)),
+                              config.pose_estimator.scan_matcher) if matching else None
+    pso = PoseEstimatorNode(config.pose_estimator, config.robot, start=(-4.0, -1.0, 0.0),
+                            localizer=localizer)
+    ex = SimExecutor([*sim.nodes, Square(), pso], raise_errors=True)
+    errors = []
+
+    def record(pose: PoseEstimate):
+        s = sim.robot.state
+        errors.append(math.hypot(pose.x - s.x, pose.y - s.y))
+
+    ex.bus.on("pose_actual", record)
+    ex.run_until(duration_s)
+    return np.array(errors), pso
+
+
+def test_without_gps_scan_matching_holds_the_estimate_where_odometry_drifts():
+    off, _ = drive_indoors(matching=False)
+    on, pso = drive_indoors(matching=True)
+    rms = {name: float(np.sqrt(np.mean(e ** 2))) for name, e in (("off", off), ("on", on))}
+    figures = pso.localizer.figures()
+    print(f"100 s, 2 laps of an 8 m square, 1 % scale and 0.4 % wheel difference: odometry "
+          f"only max {off.max():.3f} m RMS {rms['off']:.3f} m; scan matching max "
+          f"{on.max():.3f} m RMS {rms['on']:.3f} m ({pso.ekf.pose_updates} poses fused, "
+          f"{figures['matches_rejected']} of {figures['matches']} matches rejected)")
+    assert off.max() > 0.15  # the drift the matching must take out: past the bar
+    assert on.max() <= 0.15 and rms["on"] <= 0.05 and on.max() < 0.4 * off.max()
+    assert pso.ekf.pose_updates >= 0.9 * 100 * pso.params.scan_match_rate_hz
+
+
+def test_a_corridor_match_moves_the_estimate_across_it_not_along_it():
+    ekf = PoseEKF(PoseEstimatorParams(), Config().robot, (0.0, 0.0, 0.0))
+    ekf.update_odometry(0.0, 0.0, 0.0)
+    before = ekf.P[:3, :3].copy()
+    # walls either side along x: y and the heading are seen, x is not
+    information = np.diag([0.0, 1.0 / 0.02 ** 2, 1.0 / 0.005 ** 2])
+    ekf.update_pose((0.5, 0.05, 0.01), information, np.zeros((3, 3)))
+    assert ekf.x[0] == pytest.approx(0.0, abs=1e-9)  # along the corridor: unchanged
+    assert ekf.P[0, 0] == pytest.approx(before[0, 0], rel=1e-6)
+    assert ekf.x[1] == pytest.approx(0.05, abs=0.01) and ekf.P[1, 1] < 0.2 * before[1, 1]
+    assert ekf.x[2] == pytest.approx(0.01, abs=0.002)
+    assert ekf.update_pose((0.0, 0.0, 0.0), np.zeros((3, 3)), np.zeros((3, 3))) == \
+        "pose_unobserved"
+    assert ekf.update_pose((math.nan, 0.0, 0.0), information, np.zeros((3, 3))) == \
+        "bad_pose_measurement"
+
+
+def test_spinning_on_the_spot_the_heading_does_not_lag_the_wheels():
+    """Odometry speeds are an interval's means: they carry the filter across it (a heading
+    a tick behind, 0.01 rad at 1 rad/s and 100 Hz, rotates what a scan matcher maps)."""
+    ekf = PoseEKF(PoseEstimatorParams(), Config().robot, (0.0, 0.0, 0.0))
+    dt, heading = 0.01, 0.0
+    for k in range(201):  # 2 s at 100 Hz, spinning up at 4 rad/s^2 to 1 rad/s
+        t0, t1 = max(0.0, (k - 1) * dt), k * dt
+        turned = (min(t1, 0.25) ** 2 - min(t0, 0.25) ** 2) * 2.0 + max(0.0, t1 - max(t0, 0.25))
+        heading += turned
+        spin = turned / dt if k else 0.0  # the interval's mean, as cumulative travel gives
+        ekf.update_odometry(t1, 0.0, spin, spin)
+    assert heading == pytest.approx(1.875)
+    assert ekf.x[2] == pytest.approx(heading, abs=2e-3)
+
+
+@pytest.mark.parametrize("mode, lidar, matching", [
+    ("auto", "sim", True), ("auto", "none", False), ("off", "sim", False), ("on", "sim", True)])
+def test_scan_matching_auto_is_on_exactly_when_there_is_a_lidar(mode, lidar, matching):
+    config = Config()
+    config = dataclasses.replace(
+        config, drivers=dataclasses.replace(config.drivers, lidar=lidar),
+        pose_estimator=dataclasses.replace(config.pose_estimator, scan_matching=mode))
+    assert (scan_localizer(config, RunContext()) is not None) == matching
+
+
+def test_scan_matching_on_without_a_lidar_is_a_user_error():
+    config = Config()
+    config = dataclasses.replace(
+        config, drivers=dataclasses.replace(config.drivers, lidar="none"),
+        pose_estimator=dataclasses.replace(config.pose_estimator, scan_matching="on"))
+    with pytest.raises(UserError, match="scan_matching is on but drivers.lidar is none"):
+        scan_localizer(config, RunContext())
