@@ -1,4 +1,4 @@
-"""PSO, the pose estimator: ``odom_raw`` + ``gps/fix`` -> ``pose_actual`` (50 Hz).
+"""PSO, the pose estimator: ``odom_raw`` + ``gps/fix`` + ``scan`` -> ``pose_actual`` (50 Hz).
 
 ``PoseEKF`` is an extended Kalman filter over (x, y, psi, speed, spin, gyro bias) in the
 ``map`` frame, ENU about a datum (x east, y north). The process is constant velocity with
@@ -15,8 +15,14 @@ section ``datum``, or else the first fix) and update the antenna's position
 (``RobotProfile.gps_mount``). A fix whose Mahalanobis distance exceeds ``gps_gate_chi2``
 is rejected and counted; after ``gate_reset_count`` rejections in a row the filter
 concludes that dead reckoning, not the GPS, has drifted, widens its position and heading
-covariance and takes the fix (which also recovers a wrong initial heading). Without GPS it
-is dead reckoning, its covariance growing as it should.
+covariance and takes the fix (which also recovers a wrong initial heading).
+
+With a LIDAR, scans are matched against a map (``perception.scan_localizer``: the
+estimator's own, or the prior map) and fused as pose measurements along the directions
+they observe (:meth:`PoseEKF.update_pose`); between two matches the odometry's systematic
+error (a scale and a heading drift per metre) widens the covariance, so a drifting base is
+pulled back. Without GPS or scans it is dead reckoning, its covariance growing as it
+should.
 """
 
 from __future__ import annotations

@@ -10,6 +10,15 @@ never forgets. The LIDAR mapper keeps mapping at ``pose_actual`` for the planner
 live settings (clear at once, forget): what moves must leave the planner's map, not the
 walls the matcher reads.
 
+A known building (``--map``): the localizer's map is the prior map's walls
+(:func:`prior_localization_mapper`) and nothing is written into it, as AMCL keeps its map:
+a scan matched at a wrong pose, before the estimate has converged, must not draw a second
+building into the first.
+
+The search window grows with the prediction's uncertainty (three sigmas, at most
+``MAX_WINDOW_M`` and ``MAX_WINDOW_RAD``): a start given a metre off, or a long stretch
+without a match, is searched wide enough to be found again.
+
 Poses in and out are the robot's (``base_link``); the matcher works on the laser's, so the
 mount enters here, covariances and information carried through its Jacobian.
 """
@@ -32,6 +41,9 @@ from perception.scan_matcher import LikelihoodField, MatchResult, ScanMatcher, S
 #: while every surface seen a few times stays (ACES: 0.953 of held-back endpoints
 #: explained, against 0.863 with the live mapper's -0.4 that clears people at once)
 SURVEY_MISS = -0.03
+#: the widest search an uncertain prediction gets (the matcher's own window is the least)
+MAX_WINDOW_M = 2.0
+MAX_WINDOW_RAD = 1.0
 
 
 def localization_mapper(params: LidarMapperParams, robot: RobotProfile,
@@ -42,12 +54,40 @@ def localization_mapper(params: LidarMapperParams, robot: RobotProfile,
                        center)
 
 
+def prior_localization_mapper(params: LidarMapperParams, robot: RobotProfile,
+                              prior, occupied_from: int = 65,
+                              unknown_is_obstacle: bool = True) -> LidarMapper:
+    """The localizer's map of a known building: the walls of ``prior`` (a map_server map as
+    read, ``robot_io.formats.map_server.MapImage``: cells at least ``occupied_from`` percent
+    occupied, and its unknown cells if ``unknown_is_obstacle``, as the static map takes
+    them), in the LIDAR mapper's grid."""
+    occupied = prior.cells >= occupied_from
+    if unknown_is_obstacle:
+        occupied |= prior.cells < 0
+    rows, cols = np.nonzero(occupied)
+    res = prior.resolution_m
+    x = prior.origin_x + (cols + 0.5) * res
+    y = prior.origin_y + (rows + 0.5) * res
+    height, width = prior.cells.shape
+    mapper = localization_mapper(params, robot, (prior.origin_x + width * res / 2,
+                                                 prior.origin_y + height * res / 2))
+    grid = mapper.grid
+    if len(x):
+        grid.ensure_contains(float(x.min()), float(y.min()), float(x.max()), float(y.max()))
+        col, row = grid.to_cells(x, y)
+        grid.apply(np.floor(row).astype(np.int64), np.floor(col).astype(np.int64),
+                   np.full(len(x), grid.model.hi, dtype=np.float32))
+    return mapper
+
+
 class ScanLocalizer:
     """Scan-to-map matching of the robot's pose; the map is the localizer's (see the
-    module's notes)."""
+    module's notes). ``mapping`` False: the map is a prior one, never written."""
 
-    def __init__(self, mapper: LidarMapper, params: ScanMatcherParams | None = None):
+    def __init__(self, mapper: LidarMapper, params: ScanMatcherParams | None = None, *,
+                 mapping: bool = True):
         self.mapper = mapper
+        self.mapping = mapping
         self.matcher = ScanMatcher(params)
         self.field = LikelihoodField(mapper.grid, self.matcher.params.max_distance_m)
         self.matches = 0
@@ -68,8 +108,9 @@ class ScanLocalizer:
         m = self.mapper.mount
         jacobian = self._mount_jacobian(predicted[2])
         start = time.perf_counter()
-        result = self.matcher.match(self.matcher.points(scan), sensor_pose(*predicted, m),
-                                    self.field, jacobian @ prior_covariance @ jacobian.T)
+        result = self._matcher_for(prior_covariance).match(
+            self.matcher.points(scan), sensor_pose(*predicted, m), self.field,
+            jacobian @ prior_covariance @ jacobian.T)
         self.match_s += time.perf_counter() - start
         self.matches += 1
         if not result.accepted:
@@ -82,9 +123,24 @@ class ScanLocalizer:
                                    covariance=back @ result.covariance @ back.T,
                                    information=jacobian.T @ result.information @ jacobian)
 
+    def _matcher_for(self, prior_covariance: np.ndarray) -> ScanMatcher:
+        """The matcher whose window holds three sigmas of ``prior_covariance`` (within
+        ``MAX_WINDOW_M`` / ``MAX_WINDOW_RAD``; never less than the params' own)."""
+        p = self.matcher.params
+        sigma_m = math.sqrt(max(float(np.linalg.eigvalsh(prior_covariance[:2, :2])[-1]), 0.0))
+        sigma_rad = math.sqrt(max(float(prior_covariance[2, 2]), 0.0))
+        window_m = min(max(p.window_m, 3.0 * sigma_m), MAX_WINDOW_M)
+        window_rad = min(max(p.window_rad, 3.0 * sigma_rad), MAX_WINDOW_RAD)
+        if window_m <= p.window_m and window_rad <= p.window_rad:
+            return self.matcher
+        return ScanMatcher(dataclasses.replace(p, window_m=window_m, window_rad=window_rad))
+
     def integrate(self, scan: LaserScan, pose: tuple[float, float, float]) -> str | None:
         """Integrate ``scan`` at the robot's ``pose``, then bring the field up to date
-        where it reached; the mapper's rejection reason or None."""
+        where it reached; the mapper's rejection reason or None. A prior map (not
+        ``mapping``) is left as it is."""
+        if not self.mapping:
+            return None
         reason = self.mapper.integrate(scan, pose)
         start = time.perf_counter()
         if self.mapper.changed_box is not None:

@@ -27,7 +27,7 @@ from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
 from perception.lidar_mapper import LidarMapperNode, LidarMapperParams
 from perception.pose_estimator import PoseEstimatorNode, PoseEstimatorParams
-from perception.scan_localizer import ScanLocalizer, localization_mapper
+from perception.scan_localizer import ScanLocalizer, localization_mapper, prior_localization_mapper
 from perception.sonar_mapper import SonarMapperNode, SonarMapperParams
 from perception.static_map import StaticMapNode, StaticMapParams
 from perception.vision.mapper import VisionMapperNode, VisionMapperParams
@@ -134,7 +134,8 @@ STACK_NODES = tuple(NODE_FACTORIES)
 
 def scan_localizer(config: Config, run: RunContext) -> ScanLocalizer | None:
     """The pose estimator's scan matching (``pose_estimator.scan_matching``; auto: on when
-    the run has a LIDAR), its map about the start; None: off."""
+    the run has a LIDAR): against the prior map when there is one (``static_map.file``),
+    else against a map of its own about the start; None: off."""
     mode = config.pose_estimator.scan_matching
     lidar = config.drivers.lidar != "none"
     if mode == "on" and not lidar:
@@ -142,6 +143,12 @@ def scan_localizer(config: Config, run: RunContext) -> ScanLocalizer | None:
                         "there are no scans to match")
     if mode == "off" or not lidar:
         return None
+    if config.static_map.file:
+        mapper = prior_localization_mapper(config.lidar_mapper, config.robot,
+                                           read_prior_map(config.static_map),
+                                           config.static_map.occupied_from,
+                                           config.static_map.unknown_is_obstacle)
+        return ScanLocalizer(mapper, config.pose_estimator.scan_matcher, mapping=False)
     center = (0.0, 0.0) if run.start is None else tuple(run.start[:2])
     return ScanLocalizer(localization_mapper(config.lidar_mapper, config.robot, center),
                          config.pose_estimator.scan_matcher)

@@ -15,7 +15,8 @@ from optctl.core.executors import SimExecutor
 from optctl.core.messages import PoseEstimate, VelocityCommand
 from optctl.core.node import Node
 from perception.pose_estimator import PoseEKF, PoseEstimatorNode, PoseEstimatorParams
-from perception.scan_localizer import ScanLocalizer, localization_mapper
+from perception.scan_localizer import ScanLocalizer, localization_mapper, prior_localization_mapper
+from robot_io.formats.map_server import MapImage, write_map_yaml
 from robot_io.sim.scene import Box, Pose2D, Wall
 from robot_io.sim.simulation import build_simulation
 from robot_io.sim.world import World
@@ -54,16 +55,23 @@ def room() -> World:
                  bounds=(-8.0, -4.0, 8.0, 10.0))
 
 
-def drive_indoors(matching: bool, duration_s: float = 100.0, seed: int = 3):
+def own_map_localizer(config: Config) -> ScanLocalizer:
+    return ScanLocalizer(localization_mapper(config.lidar_mapper, config.robot, (-4.0, -1.0)),
+                         config.pose_estimator.scan_matcher)
+
+
+def drive_indoors(localizer: ScanLocalizer | None, duration_s: float = 100.0, seed: int = 3,
+                  initial: dict | None = None):
+    """The square driven without GPS on drifting odometry; the estimate's errors (m) at 50
+    Hz and the estimator. ``initial``: pose_estimator keys of a start given wrong."""
     config = Config()
     sim_params = dataclasses.replace(config.sim, odometry=dataclasses.replace(
         config.sim.odometry, **DRIFT), gps=dataclasses.replace(config.sim.gps, enabled=False))
     world = room()
     sim = build_simulation(world, config.robot, sim_params, seed=seed,
                            sensors=("odometry", "lidar"))
-    localizer = ScanLocalizer(localization_mapper(config.lidar_mapper, config.robot, (-4.0, -1.0)),
-                              config.pose_estimator.scan_matcher) if matching else None
-    pso = PoseEstimatorNode(config.pose_estimator, config.robot, start=(-4.0, -1.0, 0.0),
+    params = dataclasses.replace(config.pose_estimator, **(initial or {}))
+    pso = PoseEstimatorNode(params, config.robot, start=(-4.0, -1.0, 0.0),
                             localizer=localizer)
     ex = SimExecutor([*sim.nodes, Square(), pso], raise_errors=True)
     errors = []
@@ -78,8 +86,8 @@ def drive_indoors(matching: bool, duration_s: float = 100.0, seed: int = 3):
 
 
 def test_without_gps_scan_matching_holds_the_estimate_where_odometry_drifts():
-    off, _ = drive_indoors(matching=False)
-    on, pso = drive_indoors(matching=True)
+    off, _ = drive_indoors(None)
+    on, pso = drive_indoors(own_map_localizer(Config()))
     rms = {name: float(np.sqrt(np.mean(e ** 2))) for name, e in (("off", off), ("on", on))}
     figures = pso.localizer.figures()
     print(f"100 s, 2 laps of an 8 m square, 1 % scale and 0.4 % wheel difference: odometry "
@@ -89,6 +97,31 @@ def test_without_gps_scan_matching_holds_the_estimate_where_odometry_drifts():
     assert off.max() > 0.15  # the drift the matching must take out: past the bar
     assert on.max() <= 0.15 and rms["on"] <= 0.05 and on.max() < 0.4 * off.max()
     assert pso.ekf.pose_updates >= 0.9 * 100 * pso.params.scan_match_rate_hz
+
+
+def test_in_a_known_map_a_start_a_metre_and_0_3_rad_off_converges():
+    """AMCL's job: the prior map (here the room as map_server would give it) is matched
+    from a start given 1 m and 0.3 rad wrong with that uncertainty said (the first match
+    searches the 3-sigma window); a map of its own, begun at the wrong pose, keeps the
+    wrong frame."""
+    config = Config()
+    truth = room().occupancy(config.lidar_mapper.grid.resolution_m)
+    prior = MapImage(np.where(truth.cells == 100, 100, 0).astype(np.int8),
+                     truth.resolution_m, truth.origin_x, truth.origin_y)
+    known = ScanLocalizer(prior_localization_mapper(config.lidar_mapper, config.robot, prior),
+                          config.pose_estimator.scan_matcher, mapping=False)
+    wrong = {"initial_x_m": -4.0 + 0.8, "initial_y_m": -1.0 - 0.6, "initial_psi_rad": 0.3,
+             "initial_position_sigma_m": 1.0, "initial_psi_sigma_rad": 0.3}
+    errors, pso = drive_indoors(known, duration_s=40.0, initial=wrong)
+    own, _ = drive_indoors(own_map_localizer(config), duration_s=40.0, initial=wrong)
+    settled = errors[5 * 50:]  # after 5 s
+    print(f"start 1.0 m and 0.3 rad off: in the known map {errors.max():.3f} m at most, "
+          f"{settled.max():.3f} m after 5 s ({known.figures()['matches_rejected']} of "
+          f"{known.figures()['matches']} matches rejected); its own map keeps the wrong frame: "
+          f"up to {own[5 * 50:].max():.2f} m after 5 s")
+    assert settled.max() <= 0.1
+    assert own[5 * 50:].max() > 0.5
+    assert known.mapper.scans == 0  # the prior map is never written
 
 
 def test_a_corridor_match_moves_the_estimate_across_it_not_along_it():
@@ -131,6 +164,24 @@ def test_scan_matching_auto_is_on_exactly_when_there_is_a_lidar(mode, lidar, mat
         config, drivers=dataclasses.replace(config.drivers, lidar=lidar),
         pose_estimator=dataclasses.replace(config.pose_estimator, scan_matching=mode))
     assert (scan_localizer(config, RunContext()) is not None) == matching
+
+
+def test_with_a_prior_map_the_estimator_matches_its_walls_and_never_writes_them(tmp_path):
+    cells = np.zeros((40, 60), dtype=np.int8)
+    cells[0, :] = cells[-1, :] = 100  # two walls, 1.95 m apart at 0.05 m
+    cells[10:20, 30] = -1  # unknown: a wall too, as the static map takes it
+    write_map_yaml(tmp_path / "m.yaml", cells, 0.05, -1.0, -1.0)
+    config = Config()
+    config = dataclasses.replace(config, static_map=dataclasses.replace(
+        config.static_map, file=str(tmp_path / "m.yaml")))
+    localizer = scan_localizer(config, RunContext())
+    assert not localizer.mapping and localizer.field.has_walls
+    grid = localizer.mapper.grid
+    assert int(grid.occupied().sum()) == 2 * 60 + 10
+    col, row = grid.to_cells(np.array([-1.0 + 0.025, 0.5 + 0.025]),
+                             np.array([-1.0 + 0.025, -0.5 + 0.025]))
+    assert grid.occupied()[int(row[0]), int(col[0])]  # the bottom wall's first cell
+    assert grid.occupied()[int(row[1]), int(col[1])]  # the unknown block's first cell
 
 
 def test_scan_matching_on_without_a_lidar_is_a_user_error():
