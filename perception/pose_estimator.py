@@ -37,7 +37,7 @@ import numpy as np
 from optctl.core.config import param
 from optctl.core.geodesy import geodetic_to_enu
 from optctl.core.geometry import compose_poses, relative_pose
-from optctl.core.messages import FixStatus, GpsFix, LaserScan, PoseEstimate, RawOdometry
+from optctl.core.messages import FixStatus, GpsFix, LaserScan, PoseEstimate, RawOdometry, Status
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
 from perception.scan_localizer import ScanLocalizer
@@ -108,6 +108,9 @@ class PoseEstimatorParams:
     odom_heading_sigma_rad_per_m: float = param(0.01, lo=0.0, hi=1.0,
                                                 doc="the heading drift unequal wheels give, "
                                                     "per metre travelled, the same way")
+    scan_lost_after_s: float = param(3.0, lo=0.0, hi=3600.0, open_lo=True,
+                                     doc="no scan matched for this long: the status says "
+                                         "lost (the estimate is dead reckoning, or GPS)")
     scan_matcher: ScanMatcherParams = param(default_factory=ScanMatcherParams)
 
 
@@ -405,7 +408,7 @@ class PoseEstimatorNode(Node):
                  localizer: ScanLocalizer | None = None,
                  odom_topic: str = "odom_raw", gps_topic: str = "gps/fix",
                  scan_topic: str = "scan", pose_topic: str = "pose_actual",
-                 name: str = "pose_estimator"):
+                 status_topic: str = "pose_estimator/status", name: str = "pose_estimator"):
         """``datum``: the map frame's (latitude, longitude), None: the first fix; ``start``:
         the pose the robot is known to start at, used unless ``params`` give one;
         ``localizer``: scan matching against its map (None: no scan matching)."""
@@ -421,6 +424,10 @@ class PoseEstimatorNode(Node):
                                    params.scan_sigma_rad ** 2])
         self._last_matched_s = -math.inf
         self._travel_since_match_m = 0.0
+        self._matched_s: float | None = None  # the last accepted match (first: first scan)
+        self._localization = ""
+        self.status_out = self.advertise(status_topic, Status, latched=True) if localizer \
+            else None
         #: (time, x, y, psi) of the filter after each odometry update, POSE_HISTORY_S back
         self._history: deque[tuple[float, float, float, float]] = deque()
         self.pose_out = self.advertise(pose_topic, PoseEstimate)
@@ -457,6 +464,26 @@ class PoseEstimatorNode(Node):
                 self.on_scan(message)
         if self.ekf.t is not None and odom_fresh:
             self.pose_out.publish(self.ekf.pose(max(now, self.ekf.t)))
+        if self.status_out is not None and self._matched_s is not None:
+            self._report_localization(now)
+
+    def _report_localization(self, now: float) -> None:
+        """``matching``, or ``lost`` once no scan has matched for ``scan_lost_after_s``;
+        published when it changes."""
+        unmatched_s = self.ekf.t - self._matched_s
+        state = "lost" if unmatched_s > self.params.scan_lost_after_s else "matching"
+        if state == self._localization:
+            return
+        self._localization = state
+        figures = self.localizer.figures()
+        rejected = figures["matches_rejected_by_reason"]
+        detail = "" if state == "matching" else (
+            f"no scan matched for {unmatched_s:.1f} s ("
+            + ", ".join(f"{k} {v}" for k, v in rejected.items())
+            + "): the estimate is the odometry's" + (" and GPS's" if self.datum else ""))
+        self.status_out.publish(Status(now, self.name, state, detail, (
+            ("matches", figures["matches"]), ("matches_rejected", figures["matches_rejected"]),
+            ("pose_updates", self.ekf.pose_updates))))
 
     def on_odometry(self, m: RawOdometry) -> None:
         prev = self._last_odom
@@ -528,6 +555,8 @@ class PoseEstimatorNode(Node):
         self._travel_since_match_m = 0.0
         now = tuple(map(float, self.ekf.x[:3]))
         result = self.localizer.match(scan, then, self.ekf.P[:3, :3])
+        if result.accepted or self._matched_s is None:
+            self._matched_s = scan.stamp
         if result.accepted:
             self.ekf.update_pose(compose_poses(now, relative_pose(then, result.pose)),
                                  result.information, self.scan_floor)

@@ -12,7 +12,7 @@ import pytest
 from optctl.app.registry import Config, RunContext, scan_localizer
 from optctl.core.errors import UserError
 from optctl.core.executors import SimExecutor
-from optctl.core.messages import PoseEstimate, VelocityCommand
+from optctl.core.messages import LaserScan, PoseEstimate, VelocityCommand
 from optctl.core.node import Node
 from perception.pose_estimator import PoseEKF, PoseEstimatorNode, PoseEstimatorParams
 from perception.scan_localizer import ScanLocalizer, localization_mapper, prior_localization_mapper
@@ -55,15 +55,32 @@ def room() -> World:
                  bounds=(-8.0, -4.0, 8.0, 10.0))
 
 
+class Blindfold(Node):
+    """Relays scans, every beam reading "no return" from ``start_s`` to ``end_s``."""
+
+    def __init__(self, start_s: float, end_s: float):
+        super().__init__("blindfold")
+        self.inp = self.subscribe("scan", LaserScan, depth=10)
+        self.out = self.advertise("scan/used", LaserScan)
+        self.window = (start_s, end_s)
+
+    def step(self, now):
+        for scan in self.inp.take():
+            if self.window[0] <= scan.stamp < self.window[1]:
+                scan = dataclasses.replace(scan, ranges=np.full_like(scan.ranges, np.inf))
+            self.out.publish(scan)
+
+
 def own_map_localizer(config: Config) -> ScanLocalizer:
     return ScanLocalizer(localization_mapper(config.lidar_mapper, config.robot, (-4.0, -1.0)),
                          config.pose_estimator.scan_matcher)
 
 
 def drive_indoors(localizer: ScanLocalizer | None, duration_s: float = 100.0, seed: int = 3,
-                  initial: dict | None = None):
+                  initial: dict | None = None, blind: tuple[float, float] | None = None):
     """The square driven without GPS on drifting odometry; the estimate's errors (m) at 50
-    Hz and the estimator. ``initial``: pose_estimator keys of a start given wrong."""
+    Hz and the estimator. ``initial``: pose_estimator keys of a start given wrong;
+    ``blind``: the LIDAR sees nothing from, to (s)."""
     config = Config()
     sim_params = dataclasses.replace(config.sim, odometry=dataclasses.replace(
         config.sim.odometry, **DRIFT), gps=dataclasses.replace(config.sim.gps, enabled=False))
@@ -71,10 +88,14 @@ def drive_indoors(localizer: ScanLocalizer | None, duration_s: float = 100.0, se
     sim = build_simulation(world, config.robot, sim_params, seed=seed,
                            sensors=("odometry", "lidar"))
     params = dataclasses.replace(config.pose_estimator, **(initial or {}))
+    relay = [] if blind is None else [Blindfold(*blind)]
     pso = PoseEstimatorNode(params, config.robot, start=(-4.0, -1.0, 0.0),
-                            localizer=localizer)
-    ex = SimExecutor([*sim.nodes, Square(), pso], raise_errors=True)
+                            localizer=localizer, scan_topic="scan/used" if relay else "scan")
+    ex = SimExecutor([*sim.nodes, *relay, Square(), pso], raise_errors=True)
     errors = []
+    statuses = []
+    ex.bus.on("pose_estimator/status", statuses.append)
+    pso.statuses = statuses
 
     def record(pose: PoseEstimate):
         s = sim.robot.state
@@ -122,6 +143,18 @@ def test_in_a_known_map_a_start_a_metre_and_0_3_rad_off_converges():
     assert settled.max() <= 0.1
     assert own[5 * 50:].max() > 0.5
     assert known.mapper.scans == 0  # the prior map is never written
+
+
+def test_a_lidar_that_sees_nothing_for_a_while_is_reported_lost_then_matching_again():
+    errors, pso = drive_indoors(own_map_localizer(Config()), duration_s=40.0,
+                                blind=(20.0, 30.0))
+    states = [(round(s.stamp, 2), s.state) for s in pso.statuses]
+    lost = [s for s in pso.statuses if s.state == "lost"]
+    print(f"blind 20-30 s: {states}; {lost[0].detail}; error {errors[-1]:.3f} m at 40 s")
+    assert [state for _, state in states] == ["matching", "lost", "matching"]
+    assert states[1][0] == pytest.approx(23.0, abs=0.1)  # scan_lost_after_s after 20 s
+    assert states[2][0] == pytest.approx(30.0, abs=0.15)
+    assert "too_few_returns" in lost[0].detail and errors[-1] < 0.15
 
 
 def test_a_corridor_match_moves_the_estimate_across_it_not_along_it():
