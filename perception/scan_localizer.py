@@ -10,10 +10,12 @@ never forgets. The LIDAR mapper keeps mapping at ``pose_actual`` for the planner
 live settings (clear at once, forget): what moves must leave the planner's map, not the
 walls the matcher reads.
 
-A known building (``--map``): the localizer's map is the prior map's walls
-(:func:`prior_localization_mapper`) and nothing is written into it, as AMCL keeps its map:
-a scan matched at a wrong pose, before the estimate has converged, must not draw a second
-building into the first.
+A known building (``--map``): the localizer's map starts as the prior map's walls
+(:func:`prior_localization_mapper`), and a scan is written into it only at a settled pose
+(``SETTLED_SIGMA_M``, ``SETTLED_SIGMA_RAD``): one matched before the estimate has
+converged (a start told wrong, a corridor that does not say where along it the robot is)
+must not draw a second building into the first. Written at settled poses, the walls as the
+LIDAR sees them join the map's, whose cells only say a surface lies somewhere inside them.
 
 The search window grows with the prediction's uncertainty (three sigmas, at most
 ``MAX_WINDOW_M`` and ``MAX_WINDOW_RAD``): a start given a metre off, or a long stretch
@@ -44,6 +46,9 @@ SURVEY_MISS = -0.03
 #: the widest search an uncertain prediction gets (the matcher's own window is the least)
 MAX_WINDOW_M = 2.0
 MAX_WINDOW_RAD = 1.0
+#: a prior map is written only at a pose this sure (1 sigma, the worst direction)
+SETTLED_SIGMA_M = 0.1
+SETTLED_SIGMA_RAD = 0.05
 
 
 def localization_mapper(params: LidarMapperParams, robot: RobotProfile,
@@ -80,14 +85,20 @@ def prior_localization_mapper(params: LidarMapperParams, robot: RobotProfile,
     return mapper
 
 
+def _settled(covariance: np.ndarray) -> bool:
+    sigma_m = math.sqrt(max(float(np.linalg.eigvalsh(covariance[:2, :2])[-1]), 0.0))
+    return sigma_m <= SETTLED_SIGMA_M and covariance[2, 2] <= SETTLED_SIGMA_RAD ** 2
+
+
 class ScanLocalizer:
     """Scan-to-map matching of the robot's pose; the map is the localizer's (see the
-    module's notes). ``mapping`` False: the map is a prior one, never written."""
+    module's notes). ``prior``: the map began as a prior map, written only where the
+    pose is settled."""
 
     def __init__(self, mapper: LidarMapper, params: ScanMatcherParams | None = None, *,
-                 mapping: bool = True):
+                 prior: bool = False):
         self.mapper = mapper
-        self.mapping = mapping
+        self.prior = prior
         self.matcher = ScanMatcher(params)
         self.field = LikelihoodField(mapper.grid, self.matcher.params.max_distance_m)
         self.matches = 0
@@ -135,12 +146,13 @@ class ScanLocalizer:
             return self.matcher
         return ScanMatcher(dataclasses.replace(p, window_m=window_m, window_rad=window_rad))
 
-    def integrate(self, scan: LaserScan, pose: tuple[float, float, float]) -> str | None:
-        """Integrate ``scan`` at the robot's ``pose``, then bring the field up to date
-        where it reached; the mapper's rejection reason or None. A prior map (not
-        ``mapping``) is left as it is."""
-        if not self.mapping:
-            return None
+    def integrate(self, scan: LaserScan, pose: tuple[float, float, float],
+                  covariance: np.ndarray | None = None) -> str | None:
+        """Integrate ``scan`` at the robot's ``pose`` (its covariance: 3x3, x y psi), then
+        bring the field up to date where it reached; the mapper's rejection reason or
+        None. A prior map is left as it is while the pose is not settled ("unsettled")."""
+        if self.prior and not (covariance is not None and _settled(covariance)):
+            return "unsettled"
         reason = self.mapper.integrate(scan, pose)
         start = time.perf_counter()
         if self.mapper.changed_box is not None:

@@ -148,7 +148,7 @@ def scan_localizer(config: Config, run: RunContext) -> ScanLocalizer | None:
                                            read_prior_map(config.static_map),
                                            config.static_map.occupied_from,
                                            config.static_map.unknown_is_obstacle)
-        return ScanLocalizer(mapper, config.pose_estimator.scan_matcher, mapping=False)
+        return ScanLocalizer(mapper, config.pose_estimator.scan_matcher, prior=True)
     center = (0.0, 0.0) if run.start is None else tuple(run.start[:2])
     return ScanLocalizer(localization_mapper(config.lidar_mapper, config.robot, center),
                          config.pose_estimator.scan_matcher)

@@ -130,7 +130,7 @@ def test_in_a_known_map_a_start_a_metre_and_0_3_rad_off_converges():
     prior = MapImage(np.where(truth.cells == 100, 100, 0).astype(np.int8),
                      truth.resolution_m, truth.origin_x, truth.origin_y)
     known = ScanLocalizer(prior_localization_mapper(config.lidar_mapper, config.robot, prior),
-                          config.pose_estimator.scan_matcher, mapping=False)
+                          config.pose_estimator.scan_matcher, prior=True)
     wrong = {"initial_x_m": -4.0 + 0.8, "initial_y_m": -1.0 - 0.6, "initial_psi_rad": 0.3,
              "initial_position_sigma_m": 1.0, "initial_psi_sigma_rad": 0.3}
     errors, pso = drive_indoors(known, duration_s=40.0, initial=wrong)
@@ -142,7 +142,6 @@ def test_in_a_known_map_a_start_a_metre_and_0_3_rad_off_converges():
           f"up to {own[5 * 50:].max():.2f} m after 5 s")
     assert settled.max() <= 0.1
     assert own[5 * 50:].max() > 0.5
-    assert known.mapper.scans == 0  # the prior map is never written
 
 
 def test_a_lidar_that_sees_nothing_for_a_while_is_reported_lost_then_matching_again():
@@ -208,13 +207,30 @@ def test_with_a_prior_map_the_estimator_matches_its_walls_and_never_writes_them(
     config = dataclasses.replace(config, static_map=dataclasses.replace(
         config.static_map, file=str(tmp_path / "m.yaml")))
     localizer = scan_localizer(config, RunContext())
-    assert not localizer.mapping and localizer.field.has_walls
+    assert localizer.prior and localizer.field.has_walls
     grid = localizer.mapper.grid
     assert int(grid.occupied().sum()) == 2 * 60 + 10
     col, row = grid.to_cells(np.array([-1.0 + 0.025, 0.5 + 0.025]),
                              np.array([-1.0 + 0.025, -0.5 + 0.025]))
     assert grid.occupied()[int(row[0]), int(col[0])]  # the bottom wall's first cell
     assert grid.occupied()[int(row[1]), int(col[1])]  # the unknown block's first cell
+
+
+def test_a_prior_map_is_written_only_at_a_settled_pose(tmp_path):
+    config = Config()
+    cells = np.zeros((40, 60), dtype=np.int8)
+    cells[0, :] = 100
+    prior = MapImage(cells, 0.05, -1.0, -1.0)
+    localizer = ScanLocalizer(prior_localization_mapper(config.lidar_mapper, config.robot,
+                                                        prior), prior=True)
+    scan = LaserScan(0.0, -1.5, 0.01, np.full(301, 1.5, dtype=np.float32), 0.1, 30.0)
+    unsure = np.diag([1.0, 1.0, 0.09])  # a start told 1 m and 0.3 rad wrong
+    assert localizer.integrate(scan, (0.0, 0.0, 0.0), unsure) == "unsettled"
+    assert localizer.integrate(scan, (0.0, 0.0, 0.0)) == "unsettled"
+    assert localizer.mapper.scans == 0
+    assert localizer.integrate(scan, (0.0, 0.0, 0.0), np.diag([0.03 ** 2] * 2 + [0.01 ** 2])) \
+        is None
+    assert localizer.mapper.scans == 1
 
 
 def test_scan_matching_on_without_a_lidar_is_a_user_error():
