@@ -85,9 +85,15 @@ def prior_localization_mapper(params: LidarMapperParams, robot: RobotProfile,
     return mapper
 
 
+def _sigmas(covariance: np.ndarray) -> tuple[float, float]:
+    """1 sigma of a pose covariance (x y psi): position (its worst direction), heading."""
+    return (math.sqrt(max(float(np.linalg.eigvalsh(covariance[:2, :2])[-1]), 0.0)),
+            math.sqrt(max(float(covariance[2, 2]), 0.0)))
+
+
 def _settled(covariance: np.ndarray) -> bool:
-    sigma_m = math.sqrt(max(float(np.linalg.eigvalsh(covariance[:2, :2])[-1]), 0.0))
-    return sigma_m <= SETTLED_SIGMA_M and covariance[2, 2] <= SETTLED_SIGMA_RAD ** 2
+    sigma_m, sigma_rad = _sigmas(covariance)
+    return sigma_m <= SETTLED_SIGMA_M and sigma_rad <= SETTLED_SIGMA_RAD
 
 
 class ScanLocalizer:
@@ -138,8 +144,7 @@ class ScanLocalizer:
         """The matcher whose window holds three sigmas of ``prior_covariance`` (within
         ``MAX_WINDOW_M`` / ``MAX_WINDOW_RAD``; never less than the params' own)."""
         p = self.matcher.params
-        sigma_m = math.sqrt(max(float(np.linalg.eigvalsh(prior_covariance[:2, :2])[-1]), 0.0))
-        sigma_rad = math.sqrt(max(float(prior_covariance[2, 2]), 0.0))
+        sigma_m, sigma_rad = _sigmas(prior_covariance)
         window_m = min(max(p.window_m, 3.0 * sigma_m), MAX_WINDOW_M)
         window_rad = min(max(p.window_rad, 3.0 * sigma_rad), MAX_WINDOW_RAD)
         if window_m <= p.window_m and window_rad <= p.window_rad:
