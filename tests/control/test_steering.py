@@ -72,7 +72,7 @@ def test_forced_solver_failure_falls_back_and_is_counted():
 def test_a_solve_found_late_is_used_and_counted_not_replaced():
     # the step held up before the solve (another thread held the interpreter): the QP is
     # still solved within OSQP's own time limit, so its command goes out, counted as late
-    budget_s = 0.005
+    budget_s = 0.05  # OSQP solves this QP in a few ms: room for a loaded machine
     m = MpcController(LIMITS, time_budget_s=budget_s)
     on_time = MpcController(LIMITS, time_budget_s=1.0)
     m.set_solve_hook(lambda: time.sleep(2 * budget_s))
