@@ -562,7 +562,7 @@ class PoseEstimatorNode(Node):
                                  result.information, self.scan_floor)
         # where the scan was taken, as the filter now sees it
         after = compose_poses(tuple(map(float, self.ekf.x[:3])), relative_pose(now, then))
-        self.localizer.integrate(scan, after, self.ekf.P[:3, :3])
+        self.localizer.integrate(scan, after)
 
     def on_fix(self, fix: GpsFix) -> None:
         if fix.status == FixStatus.NO_FIX:

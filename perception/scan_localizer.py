@@ -10,12 +10,12 @@ never forgets. The LIDAR mapper keeps mapping at ``pose_actual`` for the planner
 live settings (clear at once, forget): what moves must leave the planner's map, not the
 walls the matcher reads.
 
-A known building (``--map``): the localizer's map starts as the prior map's walls
-(:func:`prior_localization_mapper`), and a scan is written into it only at a settled pose
-(``SETTLED_SIGMA_M``, ``SETTLED_SIGMA_RAD``): one matched before the estimate has
-converged (a start told wrong, a corridor that does not say where along it the robot is)
-must not draw a second building into the first. Written at settled poses, the walls as the
-LIDAR sees them join the map's, whose cells only say a surface lies somewhere inside them.
+A known building (``--map``): the localizer's map is the prior map's walls
+(:func:`prior_localization_mapper`) and nothing is written into it, as AMCL keeps its map:
+a scan matched before the estimate has converged (a start told wrong, a corridor that
+does not say where along it the robot is) must not draw a second building into the first.
+(Writing only at settled poses was tried: on the Intel building it held a start told 1 m
+wrong at its along-corridor error longer, RMS 0.153 m against 0.108 m.)
 
 The search window grows with the prediction's uncertainty (three sigmas, at most
 ``MAX_WINDOW_M`` and ``MAX_WINDOW_RAD``): a start given a metre off, or a long stretch
@@ -46,9 +46,6 @@ SURVEY_MISS = -0.03
 #: the widest search an uncertain prediction gets (the matcher's own window is the least)
 MAX_WINDOW_M = 2.0
 MAX_WINDOW_RAD = 1.0
-#: a prior map is written only at a pose this sure (1 sigma, the worst direction)
-SETTLED_SIGMA_M = 0.1
-SETTLED_SIGMA_RAD = 0.05
 
 
 def localization_mapper(params: LidarMapperParams, robot: RobotProfile,
@@ -85,21 +82,9 @@ def prior_localization_mapper(params: LidarMapperParams, robot: RobotProfile,
     return mapper
 
 
-def _sigmas(covariance: np.ndarray) -> tuple[float, float]:
-    """1 sigma of a pose covariance (x y psi): position (its worst direction), heading."""
-    return (math.sqrt(max(float(np.linalg.eigvalsh(covariance[:2, :2])[-1]), 0.0)),
-            math.sqrt(max(float(covariance[2, 2]), 0.0)))
-
-
-def _settled(covariance: np.ndarray) -> bool:
-    sigma_m, sigma_rad = _sigmas(covariance)
-    return sigma_m <= SETTLED_SIGMA_M and sigma_rad <= SETTLED_SIGMA_RAD
-
-
 class ScanLocalizer:
     """Scan-to-map matching of the robot's pose; the map is the localizer's (see the
-    module's notes). ``prior``: the map began as a prior map, written only where the
-    pose is settled."""
+    module's notes). ``prior``: the map is a prior one, never written."""
 
     def __init__(self, mapper: LidarMapper, params: ScanMatcherParams | None = None, *,
                  prior: bool = False):
@@ -144,20 +129,20 @@ class ScanLocalizer:
         """The matcher whose window holds three sigmas of ``prior_covariance`` (within
         ``MAX_WINDOW_M`` / ``MAX_WINDOW_RAD``; never less than the params' own)."""
         p = self.matcher.params
-        sigma_m, sigma_rad = _sigmas(prior_covariance)
+        sigma_m = math.sqrt(max(float(np.linalg.eigvalsh(prior_covariance[:2, :2])[-1]), 0.0))
+        sigma_rad = math.sqrt(max(float(prior_covariance[2, 2]), 0.0))
         window_m = min(max(p.window_m, 3.0 * sigma_m), MAX_WINDOW_M)
         window_rad = min(max(p.window_rad, 3.0 * sigma_rad), MAX_WINDOW_RAD)
         if window_m <= p.window_m and window_rad <= p.window_rad:
             return self.matcher
         return ScanMatcher(dataclasses.replace(p, window_m=window_m, window_rad=window_rad))
 
-    def integrate(self, scan: LaserScan, pose: tuple[float, float, float],
-                  covariance: np.ndarray | None = None) -> str | None:
-        """Integrate ``scan`` at the robot's ``pose`` (its covariance: 3x3, x y psi), then
-        bring the field up to date where it reached; the mapper's rejection reason or
-        None. A prior map is left as it is while the pose is not settled ("unsettled")."""
-        if self.prior and not (covariance is not None and _settled(covariance)):
-            return "unsettled"
+    def integrate(self, scan: LaserScan, pose: tuple[float, float, float]) -> str | None:
+        """Integrate ``scan`` at the robot's ``pose``, then bring the field up to date
+        where it reached; the mapper's rejection reason or None. A prior map is left as
+        it is ("prior_map")."""
+        if self.prior:
+            return "prior_map"
         reason = self.mapper.integrate(scan, pose)
         start = time.perf_counter()
         if self.mapper.changed_box is not None:

@@ -216,21 +216,18 @@ def test_with_a_prior_map_the_estimator_matches_its_walls_and_never_writes_them(
     assert grid.occupied()[int(row[1]), int(col[1])]  # the unknown block's first cell
 
 
-def test_a_prior_map_is_written_only_at_a_settled_pose(tmp_path):
+def test_a_prior_map_is_never_written():
     config = Config()
     cells = np.zeros((40, 60), dtype=np.int8)
     cells[0, :] = 100
     prior = MapImage(cells, 0.05, -1.0, -1.0)
     localizer = ScanLocalizer(prior_localization_mapper(config.lidar_mapper, config.robot,
                                                         prior), prior=True)
+    walls = localizer.mapper.grid.logodds.copy()
     scan = LaserScan(0.0, -1.5, 0.01, np.full(301, 1.5, dtype=np.float32), 0.1, 30.0)
-    unsure = np.diag([1.0, 1.0, 0.09])  # a start told 1 m and 0.3 rad wrong
-    assert localizer.integrate(scan, (0.0, 0.0, 0.0), unsure) == "unsettled"
-    assert localizer.integrate(scan, (0.0, 0.0, 0.0)) == "unsettled"
+    assert localizer.integrate(scan, (0.0, 0.0, 0.0)) == "prior_map"
     assert localizer.mapper.scans == 0
-    assert localizer.integrate(scan, (0.0, 0.0, 0.0), np.diag([0.03 ** 2] * 2 + [0.01 ** 2])) \
-        is None
-    assert localizer.mapper.scans == 1
+    assert np.array_equal(localizer.mapper.grid.logodds, walls)
 
 
 def test_scan_matching_on_without_a_lidar_is_a_user_error():
