@@ -422,7 +422,7 @@ class PoseEstimatorNode(Node):
         self.scan_in = self.subscribe(scan_topic, LaserScan, depth=20) if localizer else None
         self.scan_floor = np.diag([params.scan_sigma_m ** 2, params.scan_sigma_m ** 2,
                                    params.scan_sigma_rad ** 2])
-        self._last_matched_s = -math.inf
+        self._last_tried_s = -math.inf  # the last scan matched, accepted or not
         self._travel_since_match_m = 0.0
         self._matched_s: float | None = None  # the last accepted match (first: first scan)
         self._localization = ""
@@ -526,9 +526,8 @@ class PoseEstimatorNode(Node):
         if t >= self.ekf.t:
             self.ekf.predict(t)
             return tuple(map(float, self.ekf.x[:3]))
-        times = [h[0] for h in self._history]
-        k = bisect.bisect_left(times, t)
-        if k == 0 or k == len(times):
+        k = bisect.bisect_left(self._history, t, key=lambda h: h[0])
+        if k == 0 or k == len(self._history):
             return None
         (t0, *a), (t1, *b) = self._history[k - 1], self._history[k]
         f = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
@@ -543,14 +542,14 @@ class PoseEstimatorNode(Node):
         if not math.isfinite(scan.stamp):
             self.ekf.reject("bad_scan")
             return
-        if self.ekf.t is None or scan.stamp - self._last_matched_s < \
+        if self.ekf.t is None or scan.stamp - self._last_tried_s < \
                 1.0 / self.params.scan_match_rate_hz - 1e-9:
             return
         then = self._pose_at(scan.stamp)
         if then is None:
             self.ekf.reject("stale_scan")
             return
-        self._last_matched_s = scan.stamp
+        self._last_tried_s = scan.stamp
         self.ekf.add_odometry_drift(self._travel_since_match_m)
         self._travel_since_match_m = 0.0
         now = tuple(map(float, self.ekf.x[:3]))

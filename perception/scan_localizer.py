@@ -38,6 +38,7 @@ from optctl.core.messages import LaserScan
 from optctl.core.robot import RobotProfile
 from perception.lidar_mapper import LidarMapper, LidarMapperParams
 from perception.scan_matcher import LikelihoodField, MatchResult, ScanMatcher, ScanMatcherParams
+from perception.static_map import prior_walls
 
 #: survey maps: a return outweighs ~28 free passes, so people walking through a log fade
 #: while every surface seen a few times stays (ACES: 0.953 of held-back endpoints
@@ -63,10 +64,7 @@ def prior_localization_mapper(params: LidarMapperParams, robot: RobotProfile,
     read, ``robot_io.formats.map_server.MapImage``: cells at least ``occupied_from`` percent
     occupied, and its unknown cells if ``unknown_is_obstacle``, as the static map takes
     them), in the LIDAR mapper's grid."""
-    occupied = prior.cells >= occupied_from
-    if unknown_is_obstacle:
-        occupied |= prior.cells < 0
-    rows, cols = np.nonzero(occupied)
+    rows, cols = np.nonzero(prior_walls(prior.cells, occupied_from, unknown_is_obstacle))
     res = prior.resolution_m
     x = prior.origin_x + (cols + 0.5) * res
     y = prior.origin_y + (rows + 0.5) * res

@@ -47,6 +47,14 @@ class StaticMapParams:
                                doc="the map goes out again this often (late joiners)")
 
 
+def prior_walls(cells: np.ndarray, occupied_from: int = 65,
+                unknown_is_obstacle: bool = True) -> np.ndarray:
+    """The cells of a map as read (int8: 100 occupied, 0 free, -1 unknown) that are walls:
+    at least ``occupied_from`` likely occupied, and the unknown ones if
+    ``unknown_is_obstacle``."""
+    return (cells >= occupied_from) | ((cells < 0) if unknown_is_obstacle else False)
+
+
 def static_cspace(prior, grid: GridParams, robot: RobotProfile, occupied_from: int = 65,
                   unknown_is_obstacle: bool = True, stamp: float = 0.0) -> CSpaceGrid:
     """A map as read (``robot_io.formats.map_server.MapImage``: int8 cells, 100 occupied, 0
@@ -60,7 +68,7 @@ def static_cspace(prior, grid: GridParams, robot: RobotProfile, occupied_from: i
         r = np.minimum(((np.arange(rows) + 0.5) / scale).astype(int), cells.shape[0] - 1)
         c = np.minimum(((np.arange(cols) + 0.5) / scale).astype(int), cells.shape[1] - 1)
         cells = cells[np.ix_(r, c)]
-    occupied = (cells >= occupied_from) | ((cells < 0) if unknown_is_obstacle else False)
+    occupied = prior_walls(cells, occupied_from, unknown_is_obstacle)
     known = (cells >= 0) | occupied
     cspace = inflate(occupied, known, cost_model(grid, robot))
     return CSpaceGrid(stamp, grid.resolution_m, prior.origin_x, prior.origin_y, cspace,
