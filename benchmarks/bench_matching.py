@@ -163,8 +163,8 @@ def simulated(beams: int, fov: float, count: int, seed: int):
 
 def intel(count: int | None):
     scans = list(map_cmd.carmen_scans(str(INTEL_LOG), argparse.Namespace(max_range=None), []))
-    survey, held, _, _, _ = map_cmd.build_map(scans, 0.05)
-    return compare(survey, held[:count], seed=3)
+    survey = map_cmd.build_map(scans, 0.05)
+    return compare(survey.mapper, survey.held[:count], seed=3)
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -185,9 +185,11 @@ class LogOddsGrid:
     def occupied(self) -> np.ndarray:
         return self.logodds > self.model.occupied_above
 
+    def free(self) -> np.ndarray:
+        return self.logodds < self.model.free_below
+
     def known(self) -> np.ndarray:
-        lo = self.logodds
-        return (lo > self.model.occupied_above) | (lo < self.model.free_below)
+        return self.occupied() | self.free()
 
 
 def tile_runs(tiles: np.ndarray):

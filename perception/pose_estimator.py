@@ -111,6 +111,18 @@ class PoseEstimatorParams:
     scan_lost_after_s: float = param(3.0, lo=0.0, hi=3600.0, open_lo=True,
                                      doc="no scan matched for this long: the status says "
                                          "lost (the estimate is dead reckoning, or GPS)")
+    relocalize: bool = param(True, doc="with a prior map (static_map.file), once lost, "
+                                       "search the whole map for where the scan fits "
+                                       "(global relocalization) and restart from there")
+    relocalize_confirm_m: float = param(0.5, lo=0.0, hi=100.0,
+                                        doc="... and restart only once the scans have fit "
+                                            "the pose it found, tracked by the wheels, "
+                                            "along this much travel (metres plus radians "
+                                            "turned; at rest, 20 scans): one scan may "
+                                            "fit a look-alike place")
+    relocalize_every_s: float = param(2.0, lo=0.0, hi=3600.0, open_lo=True,
+                                      doc="... at most once in this long (a search of a "
+                                          "whole building takes a fraction of a second)")
     scan_matcher: ScanMatcherParams = param(default_factory=ScanMatcherParams)
 
 
@@ -125,6 +137,9 @@ MAX_PREDICT_STEP_S = 0.05
 #: wheel travel over an odometry gap faster than this times the wheel limit is not believed
 #: (a counter reset or wrap), and the gap is crossed by the constant-velocity model
 GAP_SPEED_FACTOR = 1.5
+#: a relocalization a robot at rest confirms with this many scans fitting in a row (one
+#: that moves confirms it along relocalize_confirm_m): a stopped robot is not left lost
+RELOCALIZE_CONFIRM_SCANS = 20
 #: how far back the filter's poses are kept, for a scan that arrives after newer odometry
 POSE_HISTORY_S = 1.0
 
@@ -370,6 +385,14 @@ class PoseEKF:
         self.pose_updates += 1
         return None
 
+    def reset_pose(self, pose: tuple[float, float, float], covariance: np.ndarray) -> None:
+        """Start the pose again at ``pose`` with ``covariance`` (3x3), uncorrelated with
+        the rest of the state (a relocalization: what the filter believed is discarded)."""
+        self.x[:3] = pose
+        self.P[:3, :] = 0.0
+        self.P[:, :3] = 0.0
+        self.P[:3, :3] = 0.5 * (covariance + covariance.T)
+
     def add_odometry_drift(self, distance_m: float) -> None:
         """The systematic odometry error over ``distance_m`` travelled since the last
         absolute measurement (``odom_scale_sigma`` along the heading, and
@@ -425,6 +448,14 @@ class PoseEstimatorNode(Node):
         self._last_tried_s = -math.inf  # the last scan matched, accepted or not
         self._travel_since_match_m = 0.0
         self._matched_s: float | None = None  # the last accepted match (first: first scan)
+        self._relocalize_tried_s = -math.inf
+        self._relocalized_s: float | None = None  # the scan a relocalization restarted at
+        #: the scan's pose the last relocalization found (None: none yet)
+        self.relocalized: tuple[float, float, float] | None = None
+        self.relocalizations = self.relocalizations_refused = 0
+        #: a relocalization being confirmed: (its pose, the filter's pose then, motion since,
+        #: scans fitted since)
+        self._hypothesis: tuple | None = None
         self._localization = ""
         self.status_out = self.advertise(status_topic, Status, latched=True) if localizer \
             else None
@@ -481,9 +512,15 @@ class PoseEstimatorNode(Node):
             f"no scan matched for {unmatched_s:.1f} s ("
             + ", ".join(f"{k} {v}" for k, v in rejected.items())
             + "): the estimate is the odometry's" + (" and GPS's" if self.datum else ""))
+        if state == "matching" and self._matched_s == self._relocalized_s:
+            x, y, psi = self.relocalized
+            detail = (f"relocalized: the whole map searched, the scans fit at ({x:.2f}, "
+                      f"{y:.2f}, {psi:.2f})")
         self.status_out.publish(Status(now, self.name, state, detail, (
             ("matches", figures["matches"]), ("matches_rejected", figures["matches_rejected"]),
-            ("pose_updates", self.ekf.pose_updates))))
+            ("pose_updates", self.ekf.pose_updates),
+            ("relocalizations", self.relocalizations),
+            ("relocalizations_refused", self.relocalizations_refused))))
 
     def on_odometry(self, m: RawOdometry) -> None:
         prev = self._last_odom
@@ -559,9 +596,49 @@ class PoseEstimatorNode(Node):
         if result.accepted:
             self.ekf.update_pose(compose_poses(now, relative_pose(then, result.pose)),
                                  result.information, self.scan_floor)
+        elif self._hypothesis is not None:
+            self._confirm(scan, then, now)
+        elif self._should_relocalize(scan.stamp):
+            self._relocalize_tried_s = scan.stamp
+            found = self.localizer.relocalize(scan)
+            if found is not None:  # tracked until confirmed: one scan may fit elsewhere too
+                self._hypothesis = (found.pose, then, 0.0, 0)
         # where the scan was taken, as the filter now sees it
         after = compose_poses(tuple(map(float, self.ekf.x[:3])), relative_pose(now, then))
         self.localizer.integrate(scan, after)
+
+    def _confirm(self, scan: LaserScan, then, now) -> None:
+        """Track the relocalization's pose with the wheels (the filter's motion since it)
+        and match each scan there; one that fails drops it, and once the scans have fit
+        along ``relocalize_confirm_m`` of travel (or as many radians of turn), or a robot
+        at rest has fitted ``RELOCALIZE_CONFIRM_SCANS``, the filter restarts there."""
+        pose, filter_pose, moved, fitted = self._hypothesis
+        step = relative_pose(filter_pose, then)
+        predicted = compose_poses(pose, step)
+        result = self.localizer.match(scan, predicted,
+                                      self.localizer.matcher.prior_covariance(step))
+        if not result.accepted:
+            self._hypothesis = None
+            self.relocalizations_refused += 1
+            return
+        moved += math.hypot(step[0], step[1]) + abs(step[2])
+        fitted += 1
+        if moved < self.params.relocalize_confirm_m and fitted < RELOCALIZE_CONFIRM_SCANS:
+            self._hypothesis = (result.pose, then, moved, fitted)
+            return
+        self._hypothesis = None
+        self.ekf.reset_pose(compose_poses(now, relative_pose(then, result.pose)),
+                            result.covariance)
+        self._matched_s = self._relocalized_s = scan.stamp
+        self.relocalized = result.pose
+        self.relocalizations += 1
+
+    def _should_relocalize(self, stamp: float) -> bool:
+        """Lost in a prior map, and not searched it for ``relocalize_every_s``."""
+        p = self.params
+        return (p.relocalize and self.localizer.prior
+                and stamp - self._matched_s > p.scan_lost_after_s
+                and stamp - self._relocalize_tried_s >= p.relocalize_every_s)
 
     def on_fix(self, fix: GpsFix) -> None:
         if fix.status == FixStatus.NO_FIX:

@@ -262,6 +262,33 @@ def correlate(levels, inv_res, px, py, x0, y0, yaws, offsets, lut, out):
     out /= max(n, 1)
 
 
+@njit(cache=True, nogil=True)
+def score_poses(levels, free, inv_res, px, py, qx, qy, xs, ys, yaws, lut, out):
+    """``out[k, n]``: mean likelihood of the returns (px, py) turned by ``yaws[k]`` and put
+    at (xs[n], ys[n]) (metres from the grid's corner), a return counting only where the
+    point (qx, qy) a little short of it on its beam is in a ``free`` cell: a beam reaches
+    its wall through free space, so a scan put where the map has solid or unknown before
+    its walls does not explain itself. The global search's kernel, as :func:`correlate` is
+    the windowed one's."""
+    h, w = levels.shape
+    count = px.shape[0]
+    for k in range(yaws.shape[0]):
+        c = math.cos(yaws[k])
+        s = math.sin(yaws[k])
+        for n in range(xs.shape[0]):
+            total = 0.0
+            for p in range(count):
+                row = int(math.floor((ys[n] + s * qx[p] + c * qy[p]) * inv_res))
+                col = int(math.floor((xs[n] + c * qx[p] - s * qy[p]) * inv_res))
+                if not (0 <= row < h and 0 <= col < w) or not free[row, col]:
+                    continue
+                row = int(math.floor((ys[n] + s * px[p] + c * py[p]) * inv_res))
+                col = int(math.floor((xs[n] + c * px[p] - s * py[p]) * inv_res))
+                if 0 <= row < h and 0 <= col < w:
+                    total += lut[levels[row, col]]
+            out[k, n] = total / max(count, 1)
+
+
 def weighted_covariance(coordinates, weights: np.ndarray) -> np.ndarray:
     """The covariance of points whose coordinates are the arrays ``coordinates`` (one per
     axis, all of the shape of ``weights``), weighted by ``weights``."""

@@ -29,6 +29,7 @@ import numba as nb
 import numpy as np
 
 from optctl.core.config import param
+from optctl.core.geometry import travelled_m
 from optctl.core.messages import CSpaceGrid, PathSegment, SegType
 from planning import segments as sg
 from planning.grid_search import disk_offsets, footprint_hits
@@ -258,8 +259,7 @@ class FootprintPolicy:
         out = self.body_hits(grid, poses, 0, first_only, forward, from_robot)
         if not (from_robot and len(self._bodies) > 1 and out.any()):
             return out  # nothing touches (the common case): no escape to work out
-        travelled = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poses[:, :2],
-                                                                       axis=0).T))])
+        travelled = travelled_m(poses)
         # where the robot is: its pose and the spin it may begin with there (a padded body
         # that fits only at the one heading it stands at must still turn). For a path (a
         # bounded escape) that is the spin the path begins with; an unbounded escape (the

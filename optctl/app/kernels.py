@@ -55,12 +55,13 @@ KERNEL_MODULES: tuple[types.ModuleType, ...] = (
 #: kernels a run compiles only when it needs them (jump-point search for the ``plan``
 #: command, the heading lattice where the footprint must turn in a tight place, whole-image
 #: HSV for ``optctl vision``, rasterizing a scene to a grid, the scan matcher's correlative
-#: search for ``optctl map --localize``): a warm cache may lack them
+#: search for ``optctl map --localize``, the whole-map search of a relocalization): a warm
+#: cache may lack them
 ON_DEMAND = frozenset({
     "planning.grid_search._free", "planning.grid_search._jump_straight",
     "planning.grid_search._jump", "planning.grid_search._jps", "planning.lattice._search",
     "perception.vision.kernels.hsv_image", "robot_io.sim.raycast.rasterize_kernel",
-    "perception.scan_matcher.correlate",
+    "perception.scan_matcher.correlate", "perception.scan_matcher.score_poses",
 })
 
 NOTICE = "optctl: compiling kernels (once, ~1 min) ..."

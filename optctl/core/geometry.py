@@ -47,6 +47,12 @@ def points_to_world(points: np.ndarray, pose: tuple[float, float, float]) -> np.
                             y + s * points[:, 0] + c * points[:, 1]])
 
 
+def travelled_m(poses: np.ndarray) -> np.ndarray:
+    """Distance travelled (m) along the positions of ``poses`` (N, >= 2) up to each one."""
+    xy = np.asarray(poses, dtype=np.float64)[:, :2]
+    return np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+
+
 def compose_poses(a: tuple[float, float, float],
                   b: tuple[float, float, float]) -> tuple[float, float, float]:
     """``a ⊕ b``: the pose ``b``, given in the frame of ``a``, in ``a``'s parent frame; the

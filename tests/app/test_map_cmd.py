@@ -42,13 +42,13 @@ def test_freiburg_subset_and_live_defaults(shared_data):
     args = argparse.Namespace(max_range=None)
     scans = list(map_cmd.carmen_scans(str(log), args, []))[:1500]
     assert len(scans[0][0].ranges) == 360 and scans[0][0].range_max == pytest.approx(81.9)
-    survey, held, used, _, _ = map_cmd.build_map(scans, 0.05)
-    ratio, n = map_cmd.endpoint_hit_ratio(survey, held)
-    live, held, _, _, _ = map_cmd.build_map(scans, 0.05, log_odds_miss=-0.4)
-    live_ratio, _ = map_cmd.endpoint_hit_ratio(live, held)
+    survey = map_cmd.build_map(scans, 0.05)
+    ratio, n = map_cmd.endpoint_hit_ratio(survey.mapper, survey.held)
+    live = map_cmd.build_map(scans, 0.05, log_odds_miss=-0.4)
+    live_ratio, _ = map_cmd.endpoint_hit_ratio(live.mapper, live.held)
     print(f"freiburg-079, first 1500 scans: {ratio:.4f} survey, {live_ratio:.4f} with the live "
           f"mapper's miss of -0.4 ({n} endpoints)")
-    assert used == 1350 and ratio >= 0.95 and live_ratio > 0.8
+    assert survey.integrated == 1350 and ratio >= 0.95 and live_ratio > 0.8
 
 
 def test_broken_logs(tmp_path, capsys):
@@ -101,6 +101,23 @@ def test_localize_on_raw_odometry_explains_the_held_back_scans_and_follows_gmapp
     assert figures["matches"] == 406 and figures["matches_rejected"] <= 10
     assert figures["ate_rms_m"] < 0.3 and figures["ate_max_m"] >= figures["ate_rms_m"]
     assert figures["matches_per_s"] > 20 and figures["scans_integrated"] == 366
+
+
+def test_closing_loops_on_raw_odometry_spreads_the_snaps_and_follows_gmapping_closer(
+        shared_data, tmp_path, capsys):
+    folder = shared_data / "carmen" / "csail_raw_odometry"
+    common = [str(folder / "csail.corrected.gfs"), "--reference",
+              str(folder / "csail.corrected.log"), "--json"]
+    localized = run_map(common + ["--localize", "--out", str(tmp_path / "a.png")], capsys)
+    closed = run_map(common + ["--close-loops", "--out", str(tmp_path / "b.png")], capsys)
+    keys = ("endpoint_hit_ratio", "ate_rms_m", "ate_max_m")
+    print("localized", {k: localized[k] for k in keys})
+    print("closed", {k: closed[k] for k in keys + ("loop_closures", "snaps_undone")})
+    assert closed["endpoint_hit_ratio"] >= 0.97 and closed["ate_rms_m"] <= 0.3
+    assert closed["endpoint_hit_ratio"] > localized["endpoint_hit_ratio"]
+    assert closed["ate_max_m"] < localized["ate_max_m"]
+    assert closed["loop_closures"] >= 50 and closed["snaps_undone"] >= 1
+    assert closed["scans_integrated"] == 366 and closed["matches"] == 406
 
 
 def test_reference_without_localize_measures_the_odometry(tmp_path, capsys):

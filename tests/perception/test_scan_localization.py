@@ -3,6 +3,7 @@ estimator's own map (closed loop in the simulator), and the EKF pieces that carr
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 
@@ -120,17 +121,22 @@ def test_without_gps_scan_matching_holds_the_estimate_where_odometry_drifts():
     assert pso.ekf.pose_updates >= 0.9 * 100 * pso.params.scan_match_rate_hz
 
 
+def known_room_localizer(config: Config) -> ScanLocalizer:
+    """The room's walls as map_server would give them, the localizer's prior map."""
+    truth = room().occupancy(config.lidar_mapper.grid.resolution_m)
+    prior = MapImage(np.where(truth.cells == 100, 100, 0).astype(np.int8),
+                     truth.resolution_m, truth.origin_x, truth.origin_y)
+    return ScanLocalizer(prior_localization_mapper(config.lidar_mapper, config.robot, prior),
+                         config.pose_estimator.scan_matcher, prior=True)
+
+
 def test_in_a_known_map_a_start_a_metre_and_0_3_rad_off_converges():
     """AMCL's job: the prior map (here the room as map_server would give it) is matched
     from a start given 1 m and 0.3 rad wrong with that uncertainty said (the first match
     searches the 3-sigma window); a map of its own, begun at the wrong pose, keeps the
     wrong frame."""
     config = Config()
-    truth = room().occupancy(config.lidar_mapper.grid.resolution_m)
-    prior = MapImage(np.where(truth.cells == 100, 100, 0).astype(np.int8),
-                     truth.resolution_m, truth.origin_x, truth.origin_y)
-    known = ScanLocalizer(prior_localization_mapper(config.lidar_mapper, config.robot, prior),
-                          config.pose_estimator.scan_matcher, prior=True)
+    known = known_room_localizer(config)
     wrong = {"initial_x_m": -4.0 + 0.8, "initial_y_m": -1.0 - 0.6, "initial_psi_rad": 0.3,
              "initial_position_sigma_m": 1.0, "initial_psi_sigma_rad": 0.3}
     errors, pso = drive_indoors(known, duration_s=40.0, initial=wrong)
@@ -142,6 +148,30 @@ def test_in_a_known_map_a_start_a_metre_and_0_3_rad_off_converges():
           f"up to {own[5 * 50:].max():.2f} m after 5 s")
     assert settled.max() <= 0.1
     assert own[5 * 50:].max() > 0.5
+
+
+def test_in_a_known_map_a_start_told_far_wrong_is_found_by_searching_the_whole_map():
+    """The kidnapped robot: told it starts 7 m away and facing the other way, sure of it
+    (0.1 m, 0.05 rad), the estimator's matches fail, it says lost, searches the whole
+    prior map for the scan, tracks what it found while the scans keep fitting, and restarts
+    there; without relocalization it stays lost."""
+    wrong = {"initial_x_m": 3.0, "initial_y_m": 5.0, "initial_psi_rad": 2.5,
+             "initial_position_sigma_m": 0.1, "initial_psi_sigma_rad": 0.05}
+    errors, pso = drive_indoors(known_room_localizer(Config()), duration_s=20.0,
+                                initial=wrong)
+    states = [(round(s.stamp, 2), s.state, s.detail) for s in pso.statuses]
+    print(f"start told 7.8 m and 2.5 rad off: {states}; "
+          f"{pso.localizer.relocalize_s:.2f} s searching; error {errors[-1]:.3f} m at 20 s")
+    assert [state for _, state, _ in states] == ["matching", "lost", "matching"]
+    assert "relocalized" in states[2][2] and pso.relocalizations == 1
+    # lost after 3 s, searched every 2 s (the first search, in the corner where the room
+    # looks alike turned half round, may be refused as ambiguous), restarted after 0.5 rad
+    # of the turn confirmed it
+    assert states[2][0] <= 8.0
+    assert errors[int(states[2][0] * 50) + 50:].max() < 0.1  # from a second after on
+    stuck, unaided = drive_indoors(known_room_localizer(Config()), duration_s=20.0,
+                                   initial={**wrong, "relocalize": False})
+    assert stuck[-1] > 3.0 and unaided.relocalizations == 0
 
 
 def test_a_lidar_that_sees_nothing_for_a_while_is_reported_lost_then_matching_again():
@@ -237,3 +267,34 @@ def test_scan_matching_on_without_a_lidar_is_a_user_error():
         pose_estimator=dataclasses.replace(config.pose_estimator, scan_matching="on"))
     with pytest.raises(UserError, match="scan_matching is on but drivers.lidar is none"):
         scan_localizer(config, RunContext())
+
+
+def test_relocalizing_real_scans_in_a_real_building(shared_data, tmp_path):
+    """The Intel lab's map (as ``optctl map`` draws it from its log) and twenty of the
+    log's scans spread along it, each searched for over the whole map from nothing: most
+    are found where the log has them, and a scan that fits elsewhere at least as well is
+    rare (the estimator still tracks an answer over the next scans before it restarts
+    there)."""
+    from optctl.app.commands import map_cmd
+    from robot_io.formats.map_server import read_map_yaml
+
+    log = shared_data / "carmen" / "intel-corrected.log.gz"
+    scans = list(map_cmd.carmen_scans(str(log), argparse.Namespace(max_range=None), []))
+    map_cmd.write_map_server(map_cmd.build_map(scans, 0.05).mapper, str(tmp_path / "intel.yaml"))
+    config = Config()
+    robot = dataclasses.replace(config.robot, lidar_mount=dataclasses.replace(
+        config.robot.lidar_mount, x=0.0, y=0.0, yaw=0.0))  # the log gives the laser's poses
+    localizer = ScanLocalizer(prior_localization_mapper(
+        config.lidar_mapper, robot, read_map_yaml(tmp_path / "intel.yaml")),
+        config.pose_estimator.scan_matcher, prior=True)
+    right = wrong = 0
+    for i in np.linspace(5, len(scans) - 5, 20).astype(int):
+        scan, (x, y, theta) = scans[i]
+        found = localizer.relocalize(scan)
+        if found is not None:
+            close = math.hypot(found.pose[0] - x, found.pose[1] - y) < 0.3 and \
+                abs(math.remainder(found.pose[2] - theta, 2 * math.pi)) < 0.1
+            right, wrong = right + close, wrong + (not close)
+    print(f"Intel, 20 scans: {right} found right, {wrong} wrong, {20 - right - wrong} no "
+          f"answer; {localizer.relocalize_s / 20:.2f} s a search")
+    assert right >= 8 and wrong <= 1

@@ -16,6 +16,10 @@ increment moves the robot's, so no mount offset enters. ``--reference`` pairs th
 trajectory scan by scan with another log's poses and reports the absolute trajectory error
 (ATE) after the least-squares rigid alignment of the two.
 
+``--close-loops`` localizes the same way, then solves a pose graph over the localized poses
+(:mod:`perception.loop_closure`: running-map and loop constraints) and draws the map again
+at the solved poses; the held-back scans follow the node before them and are judged there.
+
 A log format is one function in ``FORMATS``: ``reader(path, args, problems)`` yields
 ``(LaserScan, (x, y, theta))`` with the laser's world pose, and appends one line per
 problem (skipped lines, with line numbers) to ``problems``.
@@ -38,6 +42,7 @@ from optctl.core.output import emit, output_file
 from optctl.core.robot import MountPose, RobotProfile
 from perception.grid import GridParams
 from perception.lidar_mapper import LidarMapper, LidarMapperParams
+from perception.loop_closure import LoopCloser, LoopClosureParams
 from perception.scan_localizer import SURVEY_MISS, ScanLocalizer
 from perception.scan_matcher import ScanMatcherParams
 from robot_io.drivers import laser_log_format
@@ -103,6 +108,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--localize", action="store_true",
                         help="the log's poses are odometry: correct each by matching its "
                              "scan against the map built so far")
+    parser.add_argument("--close-loops", action="store_true",
+                        help="--localize with loop closure: a pose graph over the scans, "
+                             "loops found by matching older parts of the map")
     parser.add_argument("--reference", metavar="LOG2",
                         help="compare the trajectory with LOG2's poses, scan by scan (same "
                              "scans in the same order, e.g. a SLAM-corrected log): ate_rms_m")
@@ -116,7 +124,6 @@ class Localizer(ScanLocalizer):
     def __init__(self, mapper: LidarMapper, params: ScanMatcherParams):
         super().__init__(mapper, params)
         self.last: tuple | None = None  # (odometry pose, localized pose) of the last scan
-        self.poses: list[tuple[float, float, float]] = []
 
     def locate(self, scan, odometry_pose) -> tuple[float, float, float]:
         """The scan's localized pose (the prediction when the match is rejected)."""
@@ -126,7 +133,6 @@ class Localizer(ScanLocalizer):
                                                                           increment)
         pose = self.match(scan, predicted, self.matcher.prior_covariance(increment)).pose
         self.last = (odometry_pose, pose)
-        self.poses.append(pose)
         return pose
 
 
@@ -145,26 +151,61 @@ def survey_mapper(scans: list, resolution_m: float,
     return LidarMapper(params, robot, center=tuple((lo + hi) / 2))
 
 
+def held_back(index: int) -> bool:
+    return index % HOLD_OUT_EVERY == HOLD_OUT_EVERY - 1
+
+
+@dataclasses.dataclass
+class BuiltMap:
+    """A map from a log (:func:`build_map`)."""
+
+    mapper: LidarMapper
+    held: list  # the held-back scans with their (localized) poses
+    integrated: int  # scans integrated
+    integrate_s: float  # integration time, matching excluded
+    localizer: Localizer | None
+    trajectory: list  # every scan's pose
+    closer: LoopCloser | None
+
+
 def build_map(scans: list, resolution_m: float, log_odds_miss: float = SURVEY_MISS,
-              localizer_params: ScanMatcherParams | None = None):
-    """Map from every scan but every 10th; returns the mapper, the held-back scans (with
-    their localized poses when ``localizer_params`` is given), how many scans were
-    integrated, the integration time in seconds (matching excluded) and the
-    :class:`Localizer` (None without ``localizer_params``)."""
+              localizer_params: ScanMatcherParams | None = None,
+              loop_closure: LoopClosureParams | None = None) -> BuiltMap:
+    """Map from every scan but every 10th, at the logged poses, or localized with
+    ``localizer_params``; with ``loop_closure`` too (which needs ``localizer_params``) the
+    localized poses go through the pose graph and the map is drawn again at its poses."""
     mapper = survey_mapper(scans, resolution_m, log_odds_miss)
     localizer = Localizer(mapper, localizer_params) if localizer_params else None
-    held, used = [], 0
+    held, used, trajectory, elapsed = draw(mapper, scans, localizer)
+    if localizer:
+        elapsed -= localizer.match_s + localizer.field_s
+    closer = None
+    if loop_closure is not None:
+        closer = LoopCloser(mapper.params, localizer_params, loop_closure)
+        trajectory = closer.close([scan for scan, _ in scans], np.array(trajectory),
+                                  np.array([pose for _, pose in scans]),
+                                  ~np.array([held_back(i) for i in range(len(scans))]))
+        mapper = survey_mapper(scans, resolution_m, log_odds_miss)
+        held, used, _, elapsed = draw(mapper, [(scan, tuple(pose)) for (scan, _), pose in
+                                               zip(scans, trajectory, strict=True)], None)
+    return BuiltMap(mapper, held, used, elapsed, localizer,
+                    [tuple(pose) for pose in trajectory], closer)
+
+
+def draw(mapper: LidarMapper, scans: list, localizer: Localizer | None):
+    """Integrate every scan but the held-back ones, at its pose (localized first with a
+    ``localizer``); the held-back scans with their poses, the scans integrated, every
+    scan's pose, and the seconds it took."""
+    held, used, trajectory = [], 0, []
     start = time.perf_counter()
-    for index, (scan, odometry_pose) in enumerate(scans):
-        pose = localizer.locate(scan, odometry_pose) if localizer else odometry_pose
-        if index % HOLD_OUT_EVERY == HOLD_OUT_EVERY - 1:
+    for index, (scan, logged_pose) in enumerate(scans):
+        pose = localizer.locate(scan, logged_pose) if localizer else logged_pose
+        trajectory.append(pose)
+        if held_back(index):
             held.append((scan, pose))
         elif (localizer or mapper).integrate(scan, pose) is None:
             used += 1
-    elapsed = time.perf_counter() - start
-    if localizer:
-        elapsed -= localizer.match_s + localizer.field_s
-    return mapper, held, used, elapsed, localizer
+    return held, used, trajectory, time.perf_counter() - start
 
 
 def trajectory_error(poses: np.ndarray, reference: np.ndarray) -> dict:
@@ -207,7 +248,7 @@ def seen_cells(mapper, margin: int = 10) -> tuple[np.ndarray, float, float]:
     origin (x, y) in metres."""
     grid = mapper.grid
     cells = np.full(grid.shape, -1, dtype=np.int8)
-    cells[grid.logodds < grid.model.free_below] = 0
+    cells[grid.free()] = 0
     cells[grid.occupied()] = 100
     seen = np.nonzero(cells >= 0)
     r0 = c0 = 0
@@ -260,14 +301,18 @@ def main(args) -> int:
             raise UserError(f"--reference: {Path(args.reference).name} has {len(reference)} "
                             f"scans, {Path(args.log).name} {len(scans)}: the trajectories "
                             "are paired scan by scan, so they must hold the same scans")
-    mapper, held, used, integrate_s, localizer = build_map(
+    close_loops = getattr(args, "close_loops", False)
+    built = build_map(
         scans, args.resolution, args.log_odds_miss,
-        ScanMatcherParams() if getattr(args, "localize", False) else None)
-    ratio, endpoints = endpoint_hit_ratio(mapper, held)
-    extra = localizer.figures() if localizer else {}
+        ScanMatcherParams() if close_loops or getattr(args, "localize", False) else None,
+        LoopClosureParams() if close_loops else None)
+    mapper = built.mapper
+    ratio, endpoints = endpoint_hit_ratio(mapper, built.held)
+    extra = {**(built.localizer.figures() if built.localizer else {}),
+             **(built.closer.figures() if built.closer else {})}
     if reference is not None:
-        poses = np.array(localizer.poses if localizer else [pose for _, pose in scans])
-        extra.update(reference=args.reference, **trajectory_error(poses, reference))
+        extra.update(reference=args.reference,
+                     **trajectory_error(np.array(built.trajectory), reference))
     start = time.perf_counter()
     mapper.cspace.full_refresh()
     inflate_ms = (time.perf_counter() - start) * 1e3
@@ -277,11 +322,12 @@ def main(args) -> int:
     figures = {
         "log": args.log,
         "scans": len(scans),
-        "scans_integrated": used,
-        "scans_held_back": len(held),
+        "scans_integrated": built.integrated,
+        "scans_held_back": len(built.held),
         "endpoints_checked": endpoints,
         "endpoint_hit_ratio": ratio,
-        "scans_per_s": used / integrate_s if integrate_s > 0 else float("inf"),
+        "scans_per_s": built.integrated / built.integrate_s if built.integrate_s > 0
+        else float("inf"),
         "parse_s": parse_s,
         "inflate_ms": inflate_ms,
         "range_max_m": scans[0][0].range_max,
