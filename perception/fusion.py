@@ -1,8 +1,10 @@
 """Combining C-space maps: the maximum cost over every source, on the first grid's cells,
 with unknown handled by one parameter (the machinery behind :mod:`perception.cspace_input`).
 A source's ``UNSEEN`` (lethal, but not seen: maybe part of the obstacle) gives way to
-another source that has seen the cell free (0): it is then lethal like any cell near an
-obstacle.
+another source that puts no obstacle within the robot's inscribed radius of the cell (a
+cost below ``UNSEEN``: seen free, or in its fall-off): it is then lethal like any cell near
+an obstacle. (A sonar's wide cone leaves such guesses on the near face of an obstacle the
+LIDAR has seen clearly; kept, they would read as solid to a spin on the spot.)
 """
 
 from __future__ import annotations
@@ -42,13 +44,18 @@ def _fuse_window(present: Sequence[CSpaceGrid], unknown_cost: int, r0: int, r1: 
     base = present[0]
     cells = base.cells[r0:r1, c0:c1]
     fused = _unknown_as(cells, unknown_cost)
-    seen = cells == 0  # known free, and no obstacle of that source near it
+    seen = _clear(cells)
     for grid in present[1:]:
         cells = _resample(grid, base, r0, r1, c0, c1)
         fused = np.maximum(fused, _unknown_as(cells, unknown_cost))
-        seen |= cells == 0
+        seen |= _clear(cells)
     # a cell one source has seen free is no longer a guess of another's: lethal, as seen
     return np.where((fused == UNSEEN) & seen, np.int8(LETHAL), fused)
+
+
+def _clear(cells: np.ndarray) -> np.ndarray:
+    """Cells a source says no obstacle is within the inscribed radius of."""
+    return (cells >= 0) & (cells < UNSEEN)
 
 
 class MapFusion:

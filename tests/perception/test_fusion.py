@@ -26,6 +26,16 @@ def test_maximum_cost_and_unknown_policy():
     np.testing.assert_array_equal(cautious.cells, [[20, 100, 100], [100, 100, 0]])
 
 
+def test_a_guess_gives_way_to_a_source_that_sees_no_obstacle_near_the_cell():
+    """A sonar's cone leaves unseen-lethal guesses (99) on an obstacle's near face; where
+    the LIDAR sees the cell free or in its fall-off the cell is lethal (near an obstacle),
+    not a possible part of one; where no source knows better the guess stays."""
+    sonar = grid([[99, 99, 99, 99]])
+    lidar = grid([[0, 40, 100, -1]])
+    np.testing.assert_array_equal(fuse([sonar, lidar]).cells, [[100, 100, 100, 99]])
+    np.testing.assert_array_equal(fuse([lidar, sonar]).cells, [[100, 100, 100, 99]])
+
+
 def test_missing_sources_and_single_grid():
     a = grid([[0, -1], [7, 100]])
     assert fuse([None, None]) is None
@@ -58,8 +68,10 @@ def test_whole_cell_offsets_match_a_lookup_per_cell():
         xs, ys = base.cell_center(*np.meshgrid(np.arange(50), np.arange(40)))
         theirs = other.cost_at(xs, ys, outside=-1)
         expected = np.maximum(base.cells, theirs)
-        # a guess (99: lethal, never seen) gives way where the other map has seen it free
-        seen = (base.cells == 0) | (theirs == 0)
+        # a guess (99: lethal, never seen) gives way where the other map has no obstacle
+        # within the inscribed radius (seen free, or in its fall-off)
+        seen = ((base.cells >= 0) & (base.cells < CSpaceGrid.UNSEEN)) | (
+            (theirs >= 0) & (theirs < CSpaceGrid.UNSEEN))
         expected[(expected == CSpaceGrid.UNSEEN) & seen] = CSpaceGrid.LETHAL
         np.testing.assert_array_equal(fused.cells, expected)
 
