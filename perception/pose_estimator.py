@@ -144,6 +144,25 @@ RELOCALIZE_CONFIRM_SCANS = 20
 POSE_HISTORY_S = 1.0
 
 
+def without_prior(pose: tuple[float, float, float], predicted: tuple[float, float, float],
+                  information: np.ndarray, prior_covariance: np.ndarray
+                  ) -> tuple[float, float, float]:
+    """What a scan alone says of the pose, from a match refined with the filter's
+    prediction (``predicted``, ``prior_covariance``) as its prior: the match's ``pose``
+    is the posterior (Λp + Λs)⁻¹ (Λp μp + Λs μs), so μs = pose + Λs⁺ Λp (pose − μp), in
+    the directions the scan observes (``information`` Λs). Fused as it is, the posterior
+    would count the prediction twice and lag the scans, and the odometry's drift would
+    leak into the estimate (and, through it, into the map it is matched against)."""
+    values, vectors = np.linalg.eigh(0.5 * (information + information.T))
+    keep = values > 1e-9 * max(float(values.max()), 1e-300)
+    basis = vectors[:, keep]
+    delta = np.array([pose[0] - predicted[0], pose[1] - predicted[1],
+                      math.remainder(pose[2] - predicted[2], 2 * math.pi)])
+    step = basis @ ((basis.T @ np.linalg.solve(prior_covariance, delta)) / values[keep])
+    return (pose[0] + float(step[0]), pose[1] + float(step[1]),
+            math.remainder(pose[2] + float(step[2]), 2 * math.pi))
+
+
 class PoseEKF:
     """The filter without the bus; times are seconds on any one clock."""
 
@@ -590,11 +609,13 @@ class PoseEstimatorNode(Node):
         self.ekf.add_odometry_drift(self._travel_since_match_m)
         self._travel_since_match_m = 0.0
         now = tuple(map(float, self.ekf.x[:3]))
-        result = self.localizer.match(scan, then, self.ekf.P[:3, :3])
+        prior = self.ekf.P[:3, :3].copy()
+        result = self.localizer.match(scan, then, prior)
         if result.accepted or self._matched_s is None:
             self._matched_s = scan.stamp
         if result.accepted:
-            self.ekf.update_pose(compose_poses(now, relative_pose(then, result.pose)),
+            scan_pose = without_prior(result.pose, then, result.information, prior)
+            self.ekf.update_pose(compose_poses(now, relative_pose(then, scan_pose)),
                                  result.information, self.scan_floor)
         elif self._hypothesis is not None:
             self._confirm(scan, then, now)

@@ -127,8 +127,11 @@ class GridPlanner:
     """Plans on one fused C-space grid; keeps its search workspace between calls."""
 
     def __init__(self, params: PlannerParams, profile: RobotProfile,
-                 policy: FootprintPolicy | None = None):
+                 policy: FootprintPolicy | None = None, shortest: bool = False):
         self.params = params
+        #: try the clearance margins narrowest first: the shortest way the footprint fits
+        #: (the yardstick's), not the roomiest
+        self.shortest = shortest
         self.profile = profile
         self.limits = sg.SegmentLimits.from_profile(profile)
         self._search: GridSearch | None = None
@@ -262,9 +265,11 @@ class GridPlanner:
         moved = math.hypot(target[0] * res + grid.origin_x - goal.x,
                            target[1] * res + grid.origin_y - goal.y)
         _, side, spin = self.margins(grid)
-        # first with room for the footprint's sides, then to spin anywhere, then without;
-        # a failed search with a margin goes straight to the one without
-        plan_margins, tried, reached_any = [side, spin, 0.0], [], False
+        # first with room for the footprint's sides, then to spin anywhere, then without
+        # (shortest: the other way round); a search that finds no way leaves only the
+        # narrower margins to try
+        plan_margins = [0.0, side, spin] if self.shortest else [side, spin, 0.0]
+        tried, reached_any = [], False
         while plan_margins:
             margin = plan_margins.pop(0)
             tried.append(margin)
@@ -273,7 +278,7 @@ class GridPlanner:
                                          heuristic_weight=self.params.heuristic_weight,
                                          coarse=w.size > self.params.coarse_above_cells)
             if not result.reached:
-                plan_margins = [m for m in plan_margins if m == 0.0]
+                plan_margins = [m for m in plan_margins if m < margin]
                 continue
             reached_any, centre = True, result.waypoints
             points = result.waypoints * res + (grid.origin_x, grid.origin_y)

@@ -2,13 +2,17 @@
 ``optimal_time_ratio``.
 
 The planner plans on the simulator's true occupancy at the moment the goal became current
-(inflated as the mappers inflate, nothing unknown) from the robot's true pose then, and the
-speed profiler's time-optimal schedule drives that path. A run's time against this counts
+(inflated as the mappers inflate, nothing unknown) from the robot's true pose then, for the
+shortest way the footprint fits (no clearance cost, no margin it does not need, an exact
+search), and the speed profiler's time-optimal schedule drives that path at the robot's
+limits. A run's time against this counts
 every detour, wait and replan, which the time-optimal traversal of the last plan alone
 cannot (a robot that explores a dead end first could score below 1).
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -30,7 +34,11 @@ def optimal_time_s(world, config: Config, goal: PoseGoal,
     cspace = CSpaceGrid(at_s, truth.resolution_m, truth.origin_x, truth.origin_y,
                         inflate(occupied, np.ones_like(occupied),
                                 cost_model(grid_params, config.robot)))
-    planner = GridPlanner(config.planner, config.robot, footprint_policy(config))
+    # the shortest way for the footprint, driven at the profile's limits: no cost for
+    # clearance, no slowing near obstacles, an exact (unweighted, single-scale) search
+    shortest = replace(config.planner, cost_weight=0.0, heuristic_weight=1.0,
+                       coarse_above_cells=10 ** 9)
+    planner = GridPlanner(shortest, config.robot, footprint_policy(config), shortest=True)
     result = planner.plan(cspace, start, goal.alternatives)
     if result.state != "ok" or not result.segments:
         return None

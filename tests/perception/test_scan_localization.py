@@ -15,7 +15,12 @@ from optctl.core.errors import UserError
 from optctl.core.executors import SimExecutor
 from optctl.core.messages import LaserScan, PoseEstimate, VelocityCommand
 from optctl.core.node import Node
-from perception.pose_estimator import PoseEKF, PoseEstimatorNode, PoseEstimatorParams
+from perception.pose_estimator import (
+    PoseEKF,
+    PoseEstimatorNode,
+    PoseEstimatorParams,
+    without_prior,
+)
 from perception.scan_localizer import ScanLocalizer, localization_mapper, prior_localization_mapper
 from robot_io.formats.map_server import MapImage, write_map_yaml
 from robot_io.sim.scene import Box, Pose2D, Wall
@@ -201,6 +206,36 @@ def test_a_corridor_match_moves_the_estimate_across_it_not_along_it():
         "pose_unobserved"
     assert ekf.update_pose((math.nan, 0.0, 0.0), information, np.zeros((3, 3))) == \
         "bad_pose_measurement"
+
+
+def test_a_match_refined_with_the_prediction_counts_the_prediction_once():
+    """The matcher's pose is the posterior of the prediction and the scan; the filter takes
+    what the scan alone says, so fusing it with its own prediction gives that posterior,
+    not one pulled back towards the odometry (whose drift would then leak in)."""
+    def filter_with_a_gyro_held_heading():
+        ekf = PoseEKF(PoseEstimatorParams(), Config().robot, (0.0, 0.0, 0.0))
+        ekf.update_odometry(0.0, 0.0, 0.0)
+        ekf.P[2, 2] = 0.01 ** 2  # as sure of the heading as the scan is
+        return ekf
+
+    ekf = filter_with_a_gyro_held_heading()
+    prior = ekf.P[:3, :3].copy()
+    predicted = (0.0, 0.0, 0.0)
+    # a corridor along x: y and the heading seen, x not
+    scan_information = np.diag([0.0, 1.0 / 0.03 ** 2, 1.0 / 0.01 ** 2])
+    scan_says = np.array([0.0, 0.12, 0.04])
+    prior_information = np.linalg.inv(prior)
+    posterior = np.linalg.solve(prior_information + scan_information,
+                                scan_information @ scan_says)
+    measured = without_prior(tuple(posterior), predicted, scan_information, prior)
+    assert measured[1:] == pytest.approx(tuple(scan_says[1:]), abs=1e-9)
+    assert measured[0] == pytest.approx(posterior[0], abs=1e-12)  # unobserved: untouched
+    ekf.update_pose(measured, scan_information, np.zeros((3, 3)))
+    np.testing.assert_allclose(ekf.x[:3], posterior, atol=1e-6)
+    # the posterior fused as if it were the scan's own lags it by the prediction's share
+    lagging = filter_with_a_gyro_held_heading()
+    lagging.update_pose(tuple(posterior), scan_information, np.zeros((3, 3)))
+    assert abs(lagging.x[2] - posterior[2]) > 0.3 * abs(posterior[2])
 
 
 def test_spinning_on_the_spot_the_heading_does_not_lag_the_wheels():
