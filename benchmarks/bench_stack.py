@@ -7,7 +7,8 @@ generated from its seed here (nothing hand-placed to suit the planner), run with
 summary: goals reached, collisions, whether an unreachable goal was reported as partial,
 the time taken from the start against the time-optimal traversal of the way the planner
 finds with the whole world known (``optctl.app.optimum``: detours, waits and replans count),
-and the real-time factor.
+and the real-time factor. Each scenario's run seed comes from its name (``seed_of``), so
+``--only NAME`` reproduces what the whole suite saw.
 
 ``--suite buildings`` runs the real buildings instead (``benchmarks.buildings``: maps made
 from the CARMEN logs, trips the logging robot drove, the small indoor robot), each trip
@@ -31,6 +32,7 @@ import math
 import statistics
 import sys
 import time
+import zlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from tempfile import TemporaryDirectory
@@ -213,6 +215,12 @@ def indoors(config: Config) -> Config:
                                        odometry=replace(sim.odometry, **INDOOR_ODOMETRY)))
 
 
+def seed_of(name: str) -> int:
+    """A scenario's run seed, from its name alone: ``--only`` and ``--suite`` run it as the
+    whole suite does, so a failure seen there can be reproduced on its own."""
+    return zlib.crc32(name.encode()) % 10_000
+
+
 def run_one(s: Scenario, seed: int, indoor: bool = False) -> dict:
     config = indoors(s.config) if indoor else s.config
     summary = run_stack(config, s.world, list(s.goals), s.start,
@@ -276,13 +284,11 @@ def main(argv=None) -> dict:
                 raise SystemExit(f"bench_stack: CARMEN logs not found under {buildings.DATA} "
                                  "(set OPTCTL_DATA to the shared data folder)")
             suite += building_scenarios(Path(folder))
-        # each scenario keeps its seed (its place in the whole suite) when --only picks it
-        chosen = [(k, s) for k, s in enumerate(suite)
-                  if not args.only or s.name.startswith(args.only)]
+        chosen = [s for s in suite if not args.only or s.name.startswith(args.only)]
         rows = []
         started = time.perf_counter()
-        for k, s in chosen:
-            row = run_one(s, seed=k, indoor=args.no_gps)
+        for s in chosen:
+            row = run_one(s, seed=seed_of(s.name), indoor=args.no_gps)
             rows.append(row)
             print(f"{s.name:20s} reached {row['reached']}/{row['goals']}  collisions "
                   f"{row['collisions']}  partial {row['partial']!s:5s}  ratio "

@@ -16,6 +16,18 @@ def test_benchmark_imports_and_has_a_main(name):
     assert callable(module.main)
 
 
+def test_a_scenario_runs_with_the_seed_of_its_name_whatever_else_is_picked():
+    """``bench_stack --only NAME`` must reproduce what the whole suite saw: the seed comes
+    from the name, not the scenario's place in the list, and no two scenarios share one."""
+    from benchmarks import bench_stack
+
+    names = [s.name for s in bench_stack.scenarios(3)]
+    seeds = [bench_stack.seed_of(name) for name in names]
+    assert len(set(seeds)) == len(names)
+    assert [bench_stack.seed_of(name) for name in reversed(names)] == seeds[::-1]
+    assert bench_stack.seed_of("corridor_1") == bench_stack.seed_of("corridor_" + "1")
+
+
 def test_the_building_trips_are_long_clear_and_drawn_from_the_log(shared_data, tmp_path,
                                                                  monkeypatch):
     """``bench_stack --suite buildings``: ten trips per building, each at least 8 m and
