@@ -34,5 +34,6 @@ planner:
   max_turn_radius_m: 0.3        # every arc at 0.3 m: a wider one enters a 0.8 m door on the
                                 # diagonal, which the door's edges, once mapped, close
 drivers:
+  gps: none                     # indoors: no fix; the pose estimator matches LIDAR scans
   sonar: none                   # a sonar ring paints its wide cones across a 0.8 m door: with
                                 # one, a door trip takes 2.6 x the optimum instead of 1.02 x

@@ -130,6 +130,9 @@ X, Y, PSI, V, W, B, GX, GY = range(8)
 N = 8
 #: a fix this much older than the filter is applied now (typical receiver latency)
 GPS_MAX_LATENCY_S = 0.5
+#: a scan direction carrying less than this share of the prediction's information is not
+#: fused (see ``without_prior``)
+SCAN_INFORMATION_SHARE = 0.01
 #: heading doubt added when the gate gives way (see ``gate_reset_count``)
 RESET_PSI_SIGMA_RAD = 0.5
 #: prediction steps never longer than this (gaps are crossed in several steps)
@@ -146,21 +149,27 @@ POSE_HISTORY_S = 1.0
 
 def without_prior(pose: tuple[float, float, float], predicted: tuple[float, float, float],
                   information: np.ndarray, prior_covariance: np.ndarray
-                  ) -> tuple[float, float, float]:
-    """What a scan alone says of the pose, from a match refined with the filter's
-    prediction (``predicted``, ``prior_covariance``) as its prior: the match's ``pose``
-    is the posterior (Λp + Λs)⁻¹ (Λp μp + Λs μs), so μs = pose + Λs⁺ Λp (pose − μp), in
-    the directions the scan observes (``information`` Λs). Fused as it is, the posterior
-    would count the prediction twice and lag the scans, and the odometry's drift would
-    leak into the estimate (and, through it, into the map it is matched against)."""
+                  ) -> tuple[tuple[float, float, float], np.ndarray]:
+    """What a scan alone says of the pose, and its information, from a match refined with
+    the filter's prediction (``predicted``, ``prior_covariance``) as its prior: the match's
+    ``pose`` is the posterior (Λp + Λs)⁻¹ (Λp μp + Λs μs), so μs = pose + Λs⁻¹ Λp (pose −
+    μp) in the directions the scan observes (``information``: Λs). Fused as it is, the
+    posterior would count the prediction twice and lag the scans, and the odometry's drift
+    would leak into the estimate (and, through it, into the map it is matched against).
+    A direction where the scan knows less than ``SCAN_INFORMATION_SHARE`` of what the
+    prediction does is left out: the match kept the prediction there, and undoing that
+    would only amplify noise."""
     values, vectors = np.linalg.eigh(0.5 * (information + information.T))
-    keep = values > 1e-9 * max(float(values.max()), 1e-300)
+    prior_information = np.linalg.inv(prior_covariance)
+    along = np.einsum("ij,ik,kj->j", vectors, prior_information, vectors)
+    keep = values > SCAN_INFORMATION_SHARE * along
     basis = vectors[:, keep]
     delta = np.array([pose[0] - predicted[0], pose[1] - predicted[1],
                       math.remainder(pose[2] - predicted[2], 2 * math.pi)])
-    step = basis @ ((basis.T @ np.linalg.solve(prior_covariance, delta)) / values[keep])
+    step = basis @ ((basis.T @ prior_information @ delta) / values[keep])
+    kept = (basis * values[keep]) @ basis.T
     return (pose[0] + float(step[0]), pose[1] + float(step[1]),
-            math.remainder(pose[2] + float(step[2]), 2 * math.pi))
+            math.remainder(pose[2] + float(step[2]), 2 * math.pi)), kept
 
 
 class PoseEKF:
@@ -614,9 +623,10 @@ class PoseEstimatorNode(Node):
         if result.accepted or self._matched_s is None:
             self._matched_s = scan.stamp
         if result.accepted:
-            scan_pose = without_prior(result.pose, then, result.information, prior)
+            scan_pose, information = without_prior(result.pose, then, result.information,
+                                                   prior)
             self.ekf.update_pose(compose_poses(now, relative_pose(then, scan_pose)),
-                                 result.information, self.scan_floor)
+                                 information, self.scan_floor)
         elif self._hypothesis is not None:
             self._confirm(scan, then, now)
         elif self._should_relocalize(scan.stamp):

@@ -227,11 +227,18 @@ def test_a_match_refined_with_the_prediction_counts_the_prediction_once():
     prior_information = np.linalg.inv(prior)
     posterior = np.linalg.solve(prior_information + scan_information,
                                 scan_information @ scan_says)
-    measured = without_prior(tuple(posterior), predicted, scan_information, prior)
+    measured, information = without_prior(tuple(posterior), predicted, scan_information,
+                                          prior)
+    np.testing.assert_allclose(information, scan_information)
     assert measured[1:] == pytest.approx(tuple(scan_says[1:]), abs=1e-9)
     assert measured[0] == pytest.approx(posterior[0], abs=1e-12)  # unobserved: untouched
-    ekf.update_pose(measured, scan_information, np.zeros((3, 3)))
+    ekf.update_pose(measured, information, np.zeros((3, 3)))
     np.testing.assert_allclose(ekf.x[:3], posterior, atol=1e-6)
+    # a direction the scan hardly knows (1e-4 of the prediction's information) is left out,
+    # not amplified ten thousand times
+    faint = np.diag([0.0, 1e-4 / prior[1, 1], 1.0 / 0.01 ** 2])
+    measured, information = without_prior((0.0, 0.001, 0.02), predicted, faint, prior)
+    assert information[1, 1] == 0.0 and measured[1] == pytest.approx(0.001)
     # the posterior fused as if it were the scan's own lags it by the prediction's share
     lagging = filter_with_a_gyro_held_heading()
     lagging.update_pose(tuple(posterior), scan_information, np.zeros((3, 3)))
