@@ -35,5 +35,6 @@ planner:
                                 # diagonal, which the door's edges, once mapped, close
 drivers:
   gps: none                     # indoors: no fix; the pose estimator matches LIDAR scans
+  camera: none                  # LIDAR only: no simulated camera, no vision mapper
   sonar: none                   # a sonar ring paints its wide cones across a 0.8 m door: with
                                 # one, a door trip takes 2.6 x the optimum instead of 1.02 x
