@@ -29,6 +29,11 @@ robot:
     - {x: -0.177, y: -0.141, yaw: 3.9270}
     - {x: 0.000, y: -0.200, yaw: 4.7124}
     - {x: 0.177, y: -0.141, yaw: 5.4978}
+sim:
+  # a 360-degree LIDAR (RPLIDAR S2 class, 10 Hz): a 180-degree one leaves the ring beside
+  # the robot unseen, and a body that must spin beside a wall it has only just met cannot
+  # tell whether a corner's sweep is clear
+  lidar: {rate_hz: 10.0, beams: 360, fov_rad: 6.283185307, range_max_m: 30.0}
 planner:
   min_turn_radius_m: 0.3
   max_turn_radius_m: 0.3        # every arc at 0.3 m: a wider one enters a 0.8 m door on the

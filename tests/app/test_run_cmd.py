@@ -162,7 +162,7 @@ goals:
 
 def test_the_small_indoor_robot_passes_a_door_08_m_wide(tmp_path, capsys):
     """configs/indoor_small.yaml (0.5 x 0.4 m, padded to 0.5 m wide) through a 0.8 m door
-    between two rooms it has not seen, in 22 s against the 12 s of the shortest way driven
+    between two rooms it has not seen, in 16 s against the 12 s of the shortest way driven
     at the limits with both rooms known (before ``planner.blocked_patience_s`` the door's
     edges moving a cell in each map sent the robot round the rooms' outside: 31 s), which
     the default 0.6 m wide wheelchair base (0.8 m padded) cannot pass."""
@@ -175,7 +175,7 @@ def test_the_small_indoor_robot_passes_a_door_08_m_wide(tmp_path, capsys):
                  "--json", "--quiet"]) == 0
     summary = _summary(capsys)
     assert summary["reached"] == 1 and summary["collisions"] == 0
-    assert summary["optimal_time_ratio"] < 2.2
+    assert summary["optimal_time_ratio"] < 1.8
     assert main(["run", "--world", str(world), "--duration", "60", "--json",
                  "--quiet"]) == 3
     assert _summary(capsys)["reached"] == 0
