@@ -68,6 +68,18 @@ def test_broken_logs(tmp_path, capsys):
         map_cmd.main(parser.parse_args([str(empty)]))
 
 
+def test_a_written_map_has_no_unknown_specks_in_open_floor_but_keeps_unknown_by_walls():
+    cells = np.zeros((20, 20), dtype=np.int8)
+    cells[3:5, 3:5] = -1  # a 2 x 2 speck no beam crossed, floor all round: free
+    cells[10, 0:20] = 100  # a wall ...
+    cells[11, 6] = -1  # ... and a cell beside it no beam reached: may be wall, kept
+    cells[14:20, 10:20] = -1  # an unseen room corner, 60 cells: kept
+    filled = map_cmd.fill_free_holes(cells)
+    assert (filled[3:5, 3:5] == 0).all()
+    assert filled[11, 6] == -1 and (filled[14:20, 10:20] == -1).all()
+    assert (filled[10] == 100).all() and np.count_nonzero(filled != cells) == 4
+
+
 def test_a_map_saved_for_map_server_loads_back_as_the_same_map_and_as_a_world(
         shared_data, tmp_path, capsys):
     log = shared_data / "carmen" / "aces-corrected.log.gz"

@@ -54,6 +54,9 @@ HOLD_OUT_EVERY = 10
 #: the largest range of a log is its "no return" code when at least this share of beams
 #: reads it (SICK logs: 81.83 or 81.91 m; ACES: 50 m)
 NO_RETURN_SHARE = 0.001
+#: a written map's unknown patches up to this many cells (3 x 3) with free cells all
+#: round are free (see ``fill_free_holes``)
+HOLE_MAX_CELLS = 9
 
 
 def carmen_scans(path: str, args, problems: list[str]) -> Iterator:
@@ -242,14 +245,34 @@ def endpoint_hit_ratio(mapper, scans: list) -> tuple[float, int]:
     return (hits / total if total else float("nan")), total
 
 
+def fill_free_holes(cells: np.ndarray, max_cells: int = HOLE_MAX_CELLS) -> np.ndarray:
+    """``cells`` with every unknown patch of at most ``max_cells`` cells (4-connected) that
+    only free cells surround (no occupied one beside it) made free: the specks no beam
+    happened to cross, or that people walking through left undecided, in the middle of a
+    floor the beams crossed all round. Kept unknown, a map_server user's robot (and a
+    simulator that takes unknown as solid) would find pillars there."""
+    unknown = cells < 0
+    labels, count = ndimage.label(unknown)
+    if not count:
+        return cells
+    index = np.arange(1, count + 1)
+    sizes = ndimage.sum(unknown, labels, index)
+    beside_wall = ndimage.maximum(ndimage.binary_dilation(cells == 100, np.ones((3, 3), bool)),
+                                  labels, index)
+    hole = np.concatenate([[False], (sizes <= max_cells) & (beside_wall == 0)])
+    return np.where(hole[labels], np.int8(0), cells)
+
+
 def seen_cells(mapper, margin: int = 10) -> tuple[np.ndarray, float, float]:
     """The map as int8 cells (100 occupied, 0 free, -1 unknown; row 0 the bottom) cropped
     to what was seen, ``margin`` cells wider (all of it if nothing was), and the crop's
-    origin (x, y) in metres."""
+    origin (x, y) in metres; small unknown holes in the free space are free
+    (:func:`fill_free_holes`)."""
     grid = mapper.grid
     cells = np.full(grid.shape, -1, dtype=np.int8)
     cells[grid.free()] = 0
     cells[grid.occupied()] = 100
+    cells = fill_free_holes(cells)
     seen = np.nonzero(cells >= 0)
     r0 = c0 = 0
     if len(seen[0]):
