@@ -22,7 +22,7 @@ estimator's scan matching is all that corrects the odometry. Every run reports h
 estimate strayed from the truth (``max_estimate_error_m``, and the RMS).
 
     python -m benchmarks.bench_stack [--json] [--only NAME] [--seeds N] [--suite S]
-                                     [--no-gps]
+                                     [--mode explore|known] [--no-gps]
 """
 
 from __future__ import annotations
@@ -273,6 +273,9 @@ def main(argv=None) -> dict:
                         default="generated",
                         help="the generated worlds (default), the real buildings (CARMEN "
                              "logs' maps, explored and known: needs the shared data), or both")
+    parser.add_argument("--mode", choices=("explore", "known"),
+                        help="the buildings in one way only: explored (no map) or known "
+                             "(--map)")
     parser.add_argument("--no-gps", action="store_true",
                         help="indoors: no GPS receiver, and odometry that drifts (a scale "
                              "error and unequal wheels); the estimator matches scans")
@@ -284,7 +287,8 @@ def main(argv=None) -> dict:
                 raise SystemExit(f"bench_stack: CARMEN logs not found under {buildings.DATA} "
                                  "(set OPTCTL_DATA to the shared data folder)")
             suite += building_scenarios(Path(folder))
-        chosen = [s for s in suite if not args.only or s.name.startswith(args.only)]
+        chosen = [s for s in suite if (not args.only or s.name.startswith(args.only))
+                  and (not args.mode or s.mode in (args.mode, "generated"))]
         rows = []
         started = time.perf_counter()
         for s in chosen:

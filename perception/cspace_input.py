@@ -31,7 +31,8 @@ from perception.fusion import MapFusion
 
 #: the C-space map topics: the prior map (first: with one, the fused grid is its extent) and
 #: one per mapper; ``<topic>/updates`` carries a mapper's tiles
-CSPACE_TOPICS = ("cspace/static", "cspace/lidar", "cspace/sonar", "cspace/vision")
+STATIC_TOPIC = "cspace/static"
+CSPACE_TOPICS = (STATIC_TOPIC, "cspace/lidar", "cspace/sonar", "cspace/vision")
 #: tiles kept between two reads (a mapper sends a few per period, one per run of tiles)
 TILE_DEPTH = 256
 

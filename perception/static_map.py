@@ -26,6 +26,7 @@ from optctl.core.config import param
 from optctl.core.messages import CSpaceGrid
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
+from perception.cspace_input import STATIC_TOPIC
 from perception.grid import GridParams
 from perception.inflation import inflate
 from perception.mapper_base import cost_model
@@ -80,7 +81,7 @@ class StaticMapNode(Node):
     :func:`static_cspace`; the app reads the file ``params.file`` names)."""
 
     def __init__(self, params: StaticMapParams, prior, grid: GridParams, robot: RobotProfile,
-                 *, topic: str = "cspace/static", name: str = "static_map"):
+                 *, topic: str = STATIC_TOPIC, name: str = "static_map"):
         super().__init__(name, rate_hz=1.0 / params.republish_s)
         self.grid = static_cspace(prior, grid, robot, params.occupied_from,
                                   params.unknown_is_obstacle)

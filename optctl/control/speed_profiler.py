@@ -20,11 +20,12 @@ A new path restarts from the current speed and acceleration. The profile uses
 commands obey the full limits) can still catch up with a lagging robot.
 
 A watchdog (:mod:`optctl.watchdog`) knows the age of every input: no valid pose for
-``pose_timeout_s``, no usable scan for ``scan_timeout_s``, a C-space map silent for
-``map_timeout_s`` or no crawler state (the path in execution) for ``state_timeout_s``
-makes it brake to rest as an obstacle behind the robot would (ruckig to zero within the
-deceleration and jerk limits, never a step), with ``stop_reason`` and status state
-``stale_<input>``; it drives on once the data is fresh again.
+``pose_timeout_s``, no usable scan for ``scan_timeout_s``, a mapper's C-space map silent
+for ``map_timeout_s`` (not the prior map's, which never changes and goes out again only
+every ``static_map.republish_s``) or no crawler state (the path in execution) for
+``state_timeout_s`` makes it brake to rest as an obstacle behind the robot would (ruckig
+to zero within the deceleration and jerk limits, never a step), with ``stop_reason`` and
+status state ``stale_<input>``; it drives on once the data is fresh again.
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ from optctl.core.messages import (
 from optctl.core.node import Node
 from optctl.core.robot import RobotProfile
 from optctl.core.watchdog import Watchdog
-from perception.cspace_input import CSPACE_TOPICS, CSpaceInput
+from perception.cspace_input import CSPACE_TOPICS, STATIC_TOPIC, CSpaceInput
 from planning import segments as geometry
 from planning.footprint import FootprintPolicy
 
@@ -268,7 +269,9 @@ class SpeedProfiler(Node):
                             self._usable_scan)
         self.watchdog.watch("state", self.state_in, params.state_timeout_s)
         for topic, sub in zip(cspace_topics, self.maps_in, strict=True):
-            self.watchdog.watch("map_" + topic.rsplit("/", 1)[-1], sub, params.map_timeout_s)
+            if topic != STATIC_TOPIC:  # a prior map never changes: its silence says nothing
+                self.watchdog.watch("map_" + topic.rsplit("/", 1)[-1], sub,
+                                    params.map_timeout_s)
         self.stale: str | None = None
         self.preview_dt_s = preview_dt_s
         self._preview_t = preview_dt_s * np.arange(preview_steps)

@@ -1,5 +1,7 @@
 """Speed profiler node: look-ahead in the fused maps, restarts, bad input."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -140,3 +142,26 @@ def test_the_path_check_is_the_planners_across_segment_ends():
     profiler_says = PathChecker(policy).first_blocked(grid, segments, pieces)
     assert policy.escape_m <= planner_says < policy.escape_m + 0.1
     assert profiler_says == pytest.approx(planner_says, abs=0.03)
+
+
+def test_a_prior_map_sent_every_2_s_never_stops_the_robot_a_silent_mapper_does():
+    """The prior map never changes and goes out again only every ``static_map.republish_s``
+    (2 s): its silence is no stale map (it braked the robot for 0.5 s in every 2 s of a
+    known building). A mapper's map silent for ``map_timeout_s`` still stops it."""
+    bus, crawler, profiler, speeds, _ = rig([sg.line(0, 0, 0, 30.0, LIM)],
+                                            maps=("cspace/static", "cspace/lidar"))
+    clock = [0.0]
+    bus.clock = lambda: clock[0]
+    empty = grid_with_box(-100, -99)
+    for k in range(int(8.0 / 0.02)):
+        now = clock[0] = 0.02 * k
+        if k % 100 == 0:  # the prior map, every 2 s
+            bus.publish("cspace/static", dataclasses.replace(empty, stamp=now))
+        if k % 25 == 0 and now < 5.0:  # the LIDAR mapper at 2 Hz, silent from 5 s
+            bus.publish("cspace/lidar", dataclasses.replace(empty, stamp=now))
+        crawler.step(now)
+        profiler.step(now)
+    reasons = {(round(s.stamp, 2), s.stop_reason) for s in speeds}
+    assert not [t for t, why in reasons if why.startswith("stale") and t < 6.0]
+    assert min(s.speed for s in speeds if 3.0 < s.stamp < 6.0) == pytest.approx(1.0)
+    assert {why for t, why in reasons if t > 6.6} == {"stale_map_lidar"}
