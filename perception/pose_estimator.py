@@ -539,7 +539,8 @@ class PoseEstimatorNode(Node):
         detail = "" if state == "matching" else (
             f"no scan matched for {unmatched_s:.1f} s ("
             + ", ".join(f"{k} {v}" for k, v in rejected.items())
-            + "): the estimate is the odometry's" + (" and GPS's" if self.datum else ""))
+            + "): the estimate is the odometry's"
+            + (" and GPS's" if self.gps_in.received else ""))
         if state == "matching" and self._matched_s == self._relocalized_s:
             x, y, psi = self.relocalized
             detail = (f"relocalized: the whole map searched, the scans fit at ({x:.2f}, "
