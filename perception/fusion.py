@@ -44,13 +44,14 @@ def _fuse_window(present: Sequence[CSpaceGrid], unknown_cost: int, r0: int, r1: 
     base = present[0]
     cells = base.cells[r0:r1, c0:c1]
     fused = _unknown_as(cells, unknown_cost)
-    seen = _clear(cells)
+    clear = _clear(cells)
     for grid in present[1:]:
         cells = _resample(grid, base, r0, r1, c0, c1)
         fused = np.maximum(fused, _unknown_as(cells, unknown_cost))
-        seen |= _clear(cells)
-    # a cell one source has seen free is no longer a guess of another's: lethal, as seen
-    return np.where((fused == UNSEEN) & seen, np.int8(LETHAL), fused)
+        clear |= _clear(cells)
+    # a cell one source sees no obstacle near is no longer another's guess of one: lethal
+    # as near an obstacle, not possibly part of it
+    return np.where((fused == UNSEEN) & clear, np.int8(LETHAL), fused)
 
 
 def _clear(cells: np.ndarray) -> np.ndarray:

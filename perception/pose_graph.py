@@ -8,10 +8,11 @@ under a Cauchy loss ``loss_scale`` sigmas wide, so one wrong loop constraint ben
 far less than a squared error would let it; the first pose is held where it is (the
 graph's frame).
 
-The solver is scipy's ``least_squares`` (trust-region reflective) on the analytic, sparse
-Jacobian. gtsam or g2o would solve the same problem; a log's graph (hundreds to a few
-thousand nodes) solves in well under a second here, and scipy is already a core dependency
-where gtsam would be a large compiled one for this one function.
+The solver is Gauss–Newton, Levenberg-damped, on the analytic sparse Jacobian, the
+Cauchy loss by iteratively reweighted least squares, each step's normal equations solved
+by scipy's sparse ``spsolve``. gtsam or g2o would solve the same problem; a log's graph
+(hundreds to a few thousand nodes) solves in well under a second here, and scipy is already
+a core dependency where gtsam would be a large compiled one for this one function.
 """
 
 from __future__ import annotations
