@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -129,8 +129,7 @@ class GridPlanner:
     def __init__(self, params: PlannerParams, profile: RobotProfile,
                  policy: FootprintPolicy | None = None, shortest: bool = False):
         self.params = params
-        #: try the clearance margins narrowest first: the shortest way the footprint fits
-        #: (the yardstick's), not the roomiest
+        #: try the clearance margins narrowest first (see :meth:`shortest_way`)
         self.shortest = shortest
         self.profile = profile
         self.limits = sg.SegmentLimits.from_profile(profile)
@@ -145,6 +144,16 @@ class GridPlanner:
         self.lattice = LatticeSearch(self.policy, profile.max_speed_mps,
                                      profile.max_spin_radps,
                                      resolution_m=params.lattice_resolution_m)
+
+    @classmethod
+    def shortest_way(cls, params: PlannerParams, profile: RobotProfile,
+                     policy: FootprintPolicy | None = None) -> GridPlanner:
+        """A planner for the shortest way the footprint fits, not the roomiest a robot
+        drives (the yardstick of ``optimal_time_ratio``): no cost for clearance (so no
+        slowing near obstacles either), the clearance margins narrowest first, an exact
+        (unweighted, single-scale) search."""
+        return cls(replace(params, cost_weight=0.0, heuristic_weight=1.0,
+                           coarse_above_cells=10 ** 9), profile, policy, shortest=True)
 
     # -- maps ---------------------------------------------------------------------------
     def weights(self, grid: CSpaceGrid) -> np.ndarray:

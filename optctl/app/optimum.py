@@ -12,8 +12,6 @@ cannot (a robot that explores a dead end first could score below 1).
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
 from optctl.app.registry import Config, footprint_policy
@@ -34,11 +32,7 @@ def optimal_time_s(world, config: Config, goal: PoseGoal,
     cspace = CSpaceGrid(at_s, truth.resolution_m, truth.origin_x, truth.origin_y,
                         inflate(occupied, np.ones_like(occupied),
                                 cost_model(grid_params, config.robot)))
-    # the shortest way for the footprint, driven at the profile's limits: no cost for
-    # clearance, no slowing near obstacles, an exact (unweighted, single-scale) search
-    shortest = replace(config.planner, cost_weight=0.0, heuristic_weight=1.0,
-                       coarse_above_cells=10 ** 9)
-    planner = GridPlanner(shortest, config.robot, footprint_policy(config), shortest=True)
+    planner = GridPlanner.shortest_way(config.planner, config.robot, footprint_policy(config))
     result = planner.plan(cspace, start, goal.alternatives)
     if result.state != "ok" or not result.segments:
         return None
