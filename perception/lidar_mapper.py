@@ -27,6 +27,7 @@ from optctl.core.messages import LaserScan
 from optctl.core.robot import RobotProfile
 from perception.grid import GridParams, LogOddsModel
 from perception.mapper_base import GridMapperNode, build_grid
+from perception.static_map import WallMask
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,11 @@ class LidarMapperParams:
     hit_margin_m: float = param(0.1, lo=0.0, hi=10.0,
                                 doc="a return's ray clears nothing this close to its end "
                                     "(keeps walls seen at grazing angles)")
+    prior_snap_m: float = param(0.05, lo=0.0, hi=1.0,
+                                doc="with a prior map: a return this close to one of its "
+                                    "walls is that wall, marked in it (range noise and the "
+                                    "pose's error put returns a cell before a wall: marked "
+                                    "there, the wall thickens, doors narrow)")
 
 
 def lidar_model(params: LidarMapperParams) -> LogOddsModel:
@@ -76,8 +82,9 @@ class LidarMapper:
     """Log-odds grid + C-space built from laser scans with known sensor poses."""
 
     def __init__(self, params: LidarMapperParams, robot: RobotProfile,
-                 center: tuple[float, float] = (0.0, 0.0)):
+                 center: tuple[float, float] = (0.0, 0.0), prior: WallMask | None = None):
         self.params = params
+        self.prior = prior
         self.mount = robot.lidar_mount
         self.grid, self.cspace = build_grid(params.grid, lidar_model(params), robot, center)
         self.bad_beams = 0
@@ -111,6 +118,10 @@ class LidarMapper:
         angles = syaw + scan.angle_min + scan.angle_increment * np.nonzero(use)[0]
         ex = sx + length * np.cos(angles)
         ey = sy + length * np.sin(angles)
+        if self.prior is not None:
+            returns = hit[use]
+            ex[returns], ey[returns] = self.prior.snap(ex[returns], ey[returns],
+                                                       p.prior_snap_m)
         self.changed_box = (min(ex.min(), sx), min(ey.min(), sy), max(ex.max(), sx),
                             max(ey.max(), sy))
         self.grid.ensure_contains(*self.changed_box, p.grid.growth_margin_m)
@@ -126,10 +137,11 @@ class LidarMapperNode(GridMapperNode):
 
     def __init__(self, params: LidarMapperParams, robot: RobotProfile, *,
                  scan_topic: str = "scan", pose_topic: str = "pose_actual",
-                 map_topic: str = "cspace/lidar", name: str = "lidar_mapper"):
+                 map_topic: str = "cspace/lidar", name: str = "lidar_mapper",
+                 prior: WallMask | None = None):
         super().__init__(name, params.grid, params.decay_per_s, scan_topic, 20, pose_topic,
                          map_topic)
-        self.mapper = LidarMapper(params, robot)
+        self.mapper = LidarMapper(params, robot, prior=prior)
         self.grid = self.mapper.grid
         self.cspace = self.mapper.cspace
 

@@ -108,6 +108,15 @@ class PoseEstimatorParams:
     odom_heading_sigma_rad_per_m: float = param(0.01, lo=0.0, hi=1.0,
                                                 doc="the heading drift unequal wheels give, "
                                                     "per metre travelled, the same way")
+    map_update_m: float = param(0.4, lo=0.0, hi=100.0,
+                                doc="the localizer's own map takes a scan once the robot "
+                                    "has driven this far since the last one it took ...")
+    map_update_rad: float = param(0.9, lo=0.0, hi=10.0,
+                                  doc="... or turned this much (Hector SLAM's thresholds): a "
+                                      "scan taken standing or spinning on the spot adds no "
+                                      "wall the map lacks, only its pose's error, and a map "
+                                      "that takes each scan of a turn turns with the error "
+                                      "(intel_8 explored: 0.63 m off after 25 m, 0.29 m so)")
     scan_lost_after_s: float = param(3.0, lo=0.0, hi=3600.0, open_lo=True,
                                      doc="no scan matched for this long: the status says "
                                          "lost (the estimate is dead reckoning, or GPS)")
@@ -478,6 +487,7 @@ class PoseEstimatorNode(Node):
         self._matched_s: float | None = None  # the last accepted match (first: first scan)
         self._relocalize_tried_s = -math.inf
         self._relocalized_s: float | None = None  # the scan a relocalization restarted at
+        self._mapped_at: tuple[float, float, float] | None = None  # the map's last scan's pose
         #: the scan's pose the last relocalization found (None: none yet)
         self.relocalized: tuple[float, float, float] | None = None
         self.relocalizations = self.relocalizations_refused = 0
@@ -637,7 +647,16 @@ class PoseEstimatorNode(Node):
                 self._hypothesis = (found.pose, then, 0.0, 0)
         # where the scan was taken, as the filter now sees it
         after = compose_poses(tuple(map(float, self.ekf.x[:3])), relative_pose(now, then))
-        self.localizer.integrate(scan, after)
+        if self._map_update_due(after):
+            self._mapped_at = after
+            self.localizer.integrate(scan, after)
+
+    def _map_update_due(self, pose: tuple[float, float, float]) -> bool:
+        last = self._mapped_at
+        p = self.params
+        return (last is None or math.hypot(pose[0] - last[0], pose[1] - last[1])
+                >= p.map_update_m
+                or abs(math.remainder(pose[2] - last[2], 2 * math.pi)) >= p.map_update_rad)
 
     def _confirm(self, scan: LaserScan, then, now) -> None:
         """Track the relocalization's pose with the wheels (the filter's motion since it)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 
 from optctl.core.config import param
@@ -54,6 +55,63 @@ def prior_walls(cells: np.ndarray, occupied_from: int = 65,
     at least ``occupied_from`` likely occupied, and the unknown ones if
     ``unknown_is_obstacle``."""
     return (cells >= occupied_from) | ((cells < 0) if unknown_is_obstacle else False)
+
+
+class WallMask:
+    """A prior map's walls in world coordinates (row 0 at the bottom), for the LIDAR mapper
+    to put the returns it sees of them onto them (:meth:`snap`)."""
+
+    def __init__(self, walls: np.ndarray, resolution_m: float, origin_x: float,
+                 origin_y: float):
+        self.walls = np.asarray(walls, dtype=bool)
+        self.resolution_m = float(resolution_m)
+        self.origin_x, self.origin_y = float(origin_x), float(origin_y)
+        # every cell's nearest wall cell (row, col): one distance transform, then a look-up
+        # per return
+        free = np.where(self.walls, 0, 255).astype(np.uint8)
+        if self.walls.any():
+            _, labels = cv2.distanceTransformWithLabels(free, cv2.DIST_L2, 5,
+                                                        labelType=cv2.DIST_LABEL_PIXEL)
+            wall_rows, wall_cols = np.nonzero(self.walls)
+            by_label = np.zeros((labels.max() + 1, 2), dtype=np.int64)
+            by_label[labels[wall_rows, wall_cols]] = np.column_stack((wall_rows, wall_cols))
+            self.nearest = by_label[labels]
+        else:
+            self.nearest = None
+
+    @classmethod
+    def of(cls, prior, occupied_from: int = 65, unknown_is_obstacle: bool = True) -> WallMask:
+        """The walls of a map as read (``MapImage``), as the static map takes them."""
+        return cls(prior_walls(prior.cells, occupied_from, unknown_is_obstacle),
+                   prior.resolution_m, prior.origin_x, prior.origin_y)
+
+    def snap(self, x: np.ndarray, y: np.ndarray, reach_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Return points within ``reach_m`` of a wall cell, outside it, moved to that cell's
+        centre; the rest as they are.
+
+        Range noise and the pose's error put a return from a wall's face in the free cell
+        before it about as often as in the wall (a face on a cell edge: at a coin's odds;
+        seen at a grazing angle, a cell off across the wall is far along the beam); marked
+        there, the wall grows a cell and a door narrows by two.
+        """
+        x, y = np.array(x, dtype=np.float64), np.array(y, dtype=np.float64)
+        if self.nearest is None or reach_m <= 0 or not len(x):
+            return x, y
+        res = self.resolution_m
+        cols = np.floor((x - self.origin_x) / res).astype(np.int64)
+        rows = np.floor((y - self.origin_y) / res).astype(np.int64)
+        height, width = self.walls.shape
+        on = (rows >= 0) & (rows < height) & (cols >= 0) & (cols < width)
+        on[on] = ~self.walls[rows[on], cols[on]]
+        wall = self.nearest[rows[on], cols[on]]
+        wx = self.origin_x + (wall[:, 1] + 0.5) * res
+        wy = self.origin_y + (wall[:, 0] + 0.5) * res
+        gap = np.hypot(np.maximum(np.abs(x[on] - wx) - res / 2, 0.0),
+                       np.maximum(np.abs(y[on] - wy) - res / 2, 0.0))
+        close = gap <= reach_m
+        index = np.nonzero(on)[0][close]
+        x[index], y[index] = wx[close], wy[close]
+        return x, y
 
 
 def static_cspace(prior, grid: GridParams, robot: RobotProfile, occupied_from: int = 65,

@@ -283,18 +283,22 @@ class GridPlanner:
             margin = plan_margins.pop(0)
             tried.append(margin)
             wm = w if margin == 0 else self._with_margin(grid, w, margin, start_xy, target)
-            result = self._search.search(wm, start_xy, search_goal, uniform=False,
-                                         heuristic_weight=self.params.heuristic_weight,
-                                         coarse=w.size > self.params.coarse_above_cells)
+            # the weighted search's way can cut a corner the body cannot round where the
+            # exact search's (hugging nothing it need not) fits: that one before narrower
+            for weight in dict.fromkeys((self.params.heuristic_weight, 1.0)):
+                result = self._search.search(wm, start_xy, search_goal, uniform=False,
+                                             heuristic_weight=weight,
+                                             coarse=w.size > self.params.coarse_above_cells)
+                if not result.reached:
+                    break
+                reached_any, centre = True, result.waypoints
+                points = result.waypoints * res + (grid.origin_x, grid.origin_y)
+                segs = sg.concatenate(prefix, self._fit(grid, wm, points, start[2], goal.psi))
+                if not math.isfinite(self.first_blocked_m(grid, segs)):
+                    how = f"kept {margin:.2f} m off the C-space obstacles" if margin > 0 else ""
+                    return _found(segs, how, goal, moved)
             if not result.reached:
                 plan_margins = [m for m in plan_margins if m < margin]
-                continue
-            reached_any, centre = True, result.waypoints
-            points = result.waypoints * res + (grid.origin_x, grid.origin_y)
-            segs = sg.concatenate(prefix, self._fit(grid, wm, points, start[2], goal.psi))
-            if not math.isfinite(self.first_blocked_m(grid, segs)):
-                how = f"kept {margin:.2f} m off the C-space obstacles" if margin > 0 else ""
-                return _found(segs, how, goal, moved)
         if reached_any and self.params.lattice_fallback:
             # the centre fits through: find where the footprint can turn
             found = self._lattice_plan(grid, w, start, target, goal, prefix,

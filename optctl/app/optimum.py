@@ -5,7 +5,10 @@ The planner plans on the simulator's true occupancy at the moment the goal becam
 (inflated as the mappers inflate, nothing unknown) from the robot's true pose then, for the
 shortest way the footprint fits (no clearance cost, no margin it does not need, an exact
 search), and the speed profiler's time-optimal schedule drives that path at the robot's
-limits. A run's time against this counts
+limits. Where every shortest way hugs a corner the body cannot round (a door taken on the
+diagonal), the planner's own way on the true map is the yardstick: longer than the
+shortest the body fits, so the ratio is then a little flattering, never a goal called
+unreachable that the robot can reach. A run's time against this counts
 every detour, wait and replan, which the time-optimal traversal of the last plan alone
 cannot (a robot that explores a dead end first could score below 1).
 """
@@ -32,8 +35,10 @@ def optimal_time_s(world, config: Config, goal: PoseGoal,
     cspace = CSpaceGrid(at_s, truth.resolution_m, truth.origin_x, truth.origin_y,
                         inflate(occupied, np.ones_like(occupied),
                                 cost_model(grid_params, config.robot)))
-    planner = GridPlanner.shortest_way(config.planner, config.robot, footprint_policy(config))
-    result = planner.plan(cspace, start, goal.alternatives)
-    if result.state != "ok" or not result.segments:
-        return None
-    return plan(list(result.segments), Limits.from_robot(config.robot)).time_s()
+    for planner in (GridPlanner.shortest_way(config.planner, config.robot,
+                                             footprint_policy(config)),
+                    GridPlanner(config.planner, config.robot, policy=footprint_policy(config))):
+        result = planner.plan(cspace, start, goal.alternatives)
+        if result.state == "ok" and result.segments:
+            return plan(list(result.segments), Limits.from_robot(config.robot)).time_s()
+    return None

@@ -11,8 +11,10 @@ node's section.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 from optctl.app.faults import FaultParams
 from optctl.control.collision_guard import CollisionGuard, CollisionGuardParams
@@ -29,7 +31,7 @@ from perception.lidar_mapper import LidarMapperNode, LidarMapperParams
 from perception.pose_estimator import PoseEstimatorNode, PoseEstimatorParams
 from perception.scan_localizer import ScanLocalizer, localization_mapper, prior_localization_mapper
 from perception.sonar_mapper import SonarMapperNode, SonarMapperParams
-from perception.static_map import StaticMapNode, StaticMapParams
+from perception.static_map import StaticMapNode, StaticMapParams, WallMask
 from perception.vision.mapper import VisionMapperNode, VisionMapperParams
 from planning.footprint import FootprintPolicy, FootprintPolicyParams
 from planning.goal_publisher import GoalPublisher, GoalPublisherParams, GoalSpec
@@ -109,7 +111,8 @@ NODE_FACTORIES: dict[str, Callable[[Config, RunContext], Node]] = {
     "pose_estimator": lambda c, run: PoseEstimatorNode(c.pose_estimator, c.robot,
                                                        datum=run.datum(c), start=run.start,
                                                        localizer=scan_localizer(c, run)),
-    "lidar_mapper": lambda c, run: LidarMapperNode(c.lidar_mapper, c.robot),
+    "lidar_mapper": lambda c, run: LidarMapperNode(c.lidar_mapper, c.robot,
+                                                   prior=prior_wall_mask(c.static_map)),
     "sonar_mapper": lambda c, run: SonarMapperNode(c.sonar_mapper, c.robot),
     "vision_mapper": lambda c, run: VisionMapperNode(c.vision_mapper, c.robot,
                                                      intrinsics_for(c.camera)),
@@ -156,10 +159,28 @@ def scan_localizer(config: Config, run: RunContext) -> ScanLocalizer | None:
 
 def read_prior_map(params: StaticMapParams):
     """The map file ``static_map.file`` names; UserError (one line) if there is none or it
-    is not a map_server map."""
+    is not a map_server map. Read once however many nodes take it, again only when the
+    file changed."""
     if not params.file:
         raise UserError("static_map.file is empty: give a map_server YAML (--map)")
-    return read_map_yaml(params.file)
+    path = Path(params.file).resolve()
+    try:
+        version = path.stat().st_mtime_ns
+    except OSError:
+        version = None  # the reader says what is wrong
+    return _read_map(str(path), version)
+
+
+@functools.lru_cache(maxsize=2)
+def _read_map(path: str, version: int | None):
+    return read_map_yaml(path)
+
+
+def prior_wall_mask(params: StaticMapParams) -> WallMask | None:
+    """The prior map's walls for the LIDAR mapper (None without a prior map)."""
+    if not params.file:
+        return None
+    return WallMask.of(read_prior_map(params), params.occupied_from, params.unknown_is_obstacle)
 
 
 def build_node(name: str, config: Config, run: RunContext | None = None) -> Node:

@@ -92,10 +92,11 @@ def read_map_yaml(path: str | Path) -> MapImage:
         raise FormatError(f"need 0 <= free_thresh ({free}) <= occupied_thresh ({occupied}) "
                           "<= 1", file)
     image_file = Path(path).parent / str(meta["image"])
+    if not image_file.is_file():  # before OpenCV, which would warn on stderr too
+        raise FormatError(f"image {meta['image']!r}: not found", file)
     pixels = cv2.imread(str(image_file), cv2.IMREAD_GRAYSCALE)
     if pixels is None:
-        what = "not found" if not image_file.is_file() else "not an image OpenCV can read"
-        raise FormatError(f"image {meta['image']!r}: {what}", file)
+        raise FormatError(f"image {meta['image']!r}: not an image OpenCV can read", file)
     cells = _cells(pixels.astype(np.float64), mode, bool(negate), occupied, free)
     return MapImage(cells[::-1].copy(), resolution, x, y)
 

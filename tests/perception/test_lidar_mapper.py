@@ -346,3 +346,43 @@ def test_the_grid_starts_around_the_robot_and_grows_to_hold_the_goal_within_its_
     node.step(1.0)
     assert node.grid.shape[0] * node.grid.shape[1] == cells
     assert node.grid.origin_x + node.grid.shape[1] * grid.resolution_m < 800.0
+
+
+def test_returns_just_short_of_a_prior_wall_mark_the_wall_not_the_floor_before_it():
+    """Walls on cell edges seen with 1 cm range noise: alone, the mapper marks the cells in
+    front of them about as often as the walls (the room shrinks a cell each side, a door
+    narrows by two); with the prior map's walls, those returns are the walls."""
+    from perception.static_map import WallMask
+    from robot_io.formats.map_server import MapImage
+
+    res = 0.05
+    n = int(12.0 / res)  # a 12 m map about the room |x|, |y| <= 4
+    centres = -6.0 + (np.arange(n) + 0.5) * res
+    inside = (np.abs(centres) < 4.0)
+    cells = np.where(inside[:, None] & inside[None, :], 0, 100).astype(np.int8)
+    prior = WallMask.of(MapImage(cells, res, -6.0, -6.0))
+    rng = np.random.default_rng(5)
+
+    def ring_shares(mapper):
+        for k in range(40):
+            pose = (rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-3, 3))
+            scan = box_scan(*pose, beams=360, fov=2 * math.pi - 2 * math.pi / 360)
+            noisy = np.asarray(scan.ranges) + rng.normal(0.0, 0.01, 360)
+            mapper.integrate(dataclasses.replace(scan, ranges=noisy, stamp=0.1 * k), pose)
+        grid = mapper.grid
+        rows, cols = grid.shape
+        xs = grid.origin_x + (np.arange(cols) + 0.5) * res
+        ys = grid.origin_y + (np.arange(rows) + 0.5) * res
+        ring = np.maximum(np.abs(xs)[None, :], np.abs(ys)[:, None])
+        occupied = grid.occupied()
+        front = (ring > 4.0 - res) & (ring < 4.0)  # the floor's outermost cells
+        wall = (ring > 4.0) & (ring < 4.0 + res)  # the walls' innermost
+        wall &= (np.abs(xs)[None, :] < 3.9) | (np.abs(ys)[:, None] < 3.9)  # not corners
+        return occupied[front].mean(), occupied[wall].mean()
+
+    params = LidarMapperParams(grid=GridParams(initial_size_m=12.0))
+    alone_front, alone_wall = ring_shares(LidarMapper(params, ROBOT))
+    snapped_front, snapped_wall = ring_shares(LidarMapper(params, ROBOT, prior=prior))
+    assert alone_front > 0.3  # what the prior map's walls are for
+    assert snapped_front < 0.05
+    assert snapped_wall > 0.95

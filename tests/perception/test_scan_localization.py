@@ -13,7 +13,7 @@ import pytest
 from optctl.app.registry import Config, RunContext, scan_localizer
 from optctl.core.errors import UserError
 from optctl.core.executors import SimExecutor
-from optctl.core.messages import LaserScan, PoseEstimate, VelocityCommand
+from optctl.core.messages import GroundTruth, LaserScan, PoseEstimate, VelocityCommand
 from optctl.core.node import Node
 from perception.pose_estimator import (
     PoseEKF,
@@ -32,23 +32,51 @@ DRIFT = {"scale_error": 0.01, "wheel_difference": 0.004}
 
 
 class Square(Node):
-    """A full turn on the spot (a map's first sweep), then laps of an 8 m square: straight
+    """A full turn on the spot (a map's first sweep), then laps of a 7 m square: straight
     legs, where unequal wheels pull the heading and the gyro bias the filter learns, and
-    quarter turns on the spot."""
+    quarter turns on the spot. Turns and legs end by the simulator's truth (the base lags
+    its commands: timed, the first turn would end 0.7 rad short and the laps cross the
+    room's box)."""
 
-    LEG_S, TURN_S = 10.0, math.pi / 2
+    LEG_M, FIRST_TURN, TURN = 7.0, 2 * math.pi, math.pi / 2
 
     def __init__(self):
         super().__init__("square", rate_hz=20.0)
         self.out = self.advertise("cmd_vel", VelocityCommand)
+        self.truth_in = self.subscribe("sim/ground_truth", GroundTruth, depth=1)
+        self.turn_left, self.leg_from = self.FIRST_TURN, None
+        self.heading = self.last_psi = None  # unwrapped
+        self.turns = 0  # quarter and full turns done
 
     def step(self, now):
-        if now < 2 * math.pi:
-            speed, spin = 0.0, 1.0
+        for truth in self.truth_in.take():
+            if self.last_psi is None:
+                self.heading = truth.psi
+            else:
+                self.heading += math.remainder(truth.psi - self.last_psi, 2 * math.pi)
+            self.last_psi, self.position = truth.psi, (truth.x, truth.y)
+        if self.heading is None:
+            return
+        if self.turn_left is not None:
+            target = self.FIRST_TURN + self.TURN * self.turns
+            if self.heading - self._start_heading() >= target - 0.01:
+                self.turn_left, self.leg_from = None, self.position
+                speed, spin = 0.0, 0.0
+            else:
+                speed, spin = 0.0, min(1.0, 2.0 * (target - (self.heading
+                                                            - self._start_heading())) + 0.1)
+        elif math.dist(self.position, self.leg_from) >= self.LEG_M:
+            self.turns += 1
+            self.turn_left = self.TURN
+            speed, spin = 0.0, 0.0
         else:
-            phase = (now - 2 * math.pi) % (self.LEG_S + self.TURN_S)
-            speed, spin = (0.8, 0.0) if phase < self.LEG_S else (0.0, 1.0)
+            speed, spin = 0.8, 0.0
         self.out.publish(VelocityCommand(now, speed, spin))
+
+    def _start_heading(self) -> float:
+        if not hasattr(self, "_first"):
+            self._first = self.heading
+        return self._first
 
 
 def room() -> World:
@@ -117,13 +145,30 @@ def test_without_gps_scan_matching_holds_the_estimate_where_odometry_drifts():
     on, pso = drive_indoors(own_map_localizer(Config()))
     rms = {name: float(np.sqrt(np.mean(e ** 2))) for name, e in (("off", off), ("on", on))}
     figures = pso.localizer.figures()
-    print(f"100 s, 2 laps of an 8 m square, 1 % scale and 0.4 % wheel difference: odometry "
-          f"only max {off.max():.3f} m RMS {rms['off']:.3f} m; scan matching max "
+    print(f"100 s, a turn and 3 laps of a 7 m square, 1 % scale and 0.4 % wheel difference: "
+          f"odometry only max {off.max():.3f} m RMS {rms['off']:.3f} m; scan matching max "
           f"{on.max():.3f} m RMS {rms['on']:.3f} m ({pso.ekf.pose_updates} poses fused, "
           f"{figures['matches_rejected']} of {figures['matches']} matches rejected)")
     assert off.max() > 0.15  # the drift the matching must take out: past the bar
     assert on.max() <= 0.15 and rms["on"] <= 0.05 and on.max() < 0.4 * off.max()
     assert pso.ekf.pose_updates >= 0.9 * 100 * pso.params.scan_match_rate_hz
+
+
+def test_the_map_takes_a_scan_per_0_4_m_or_0_9_rad_not_each_scan_of_a_turn():
+    """Mapped at every scan, each scan of a turn on the spot writes the walls again at the
+    heading error it was matched with, and the map turns with the error; every 0.4 m or
+    0.9 rad (the default) the map holds, and so does the estimate."""
+    every, every_pso = drive_indoors(own_map_localizer(Config()),
+                                     initial={"map_update_m": 0.0, "map_update_rad": 0.0})
+    spaced, pso = drive_indoors(own_map_localizer(Config()))
+    rms = {name: float(np.sqrt(np.mean(e ** 2))) for name, e in (("every", every),
+                                                                  ("spaced", spaced))}
+    print(f"every scan: {every_pso.localizer.mapper.scans} scans mapped, max "
+          f"{every.max():.3f} m RMS {rms['every']:.3f} m; every 0.4 m or 0.9 rad: "
+          f"{pso.localizer.mapper.scans} mapped, max {spaced.max():.3f} m RMS "
+          f"{rms['spaced']:.3f} m")
+    assert pso.localizer.mapper.scans < 0.25 * every_pso.localizer.mapper.scans
+    assert rms["spaced"] < 0.7 * rms["every"] and spaced.max() < every.max()
 
 
 def known_room_localizer(config: Config) -> ScanLocalizer:

@@ -90,14 +90,11 @@ def run(args, capsys) -> dict:
 
 def test_with_the_map_the_robot_goes_straight_to_the_door(tmp_path, capsys):
     """From the south room to the north one: exploring, the robot first heads for the wall
-    and replans along it as it sees more (8 plans); with the map it plans through the door
-    from the start (4 plans: the live maps still move the door's edges). It does not
-    arrive sooner here: the map's way cuts close past the door's jamb, where the guard and
-    the profiler slow it down, and localized against the map's walls, which this simulator
-    puts at the cells' edges where the map only says "somewhere in this cell", the
-    estimate is 3-5 cm off them, so the live map's jamb stands a little into the door and
-    the robot waits at it (60 s against 43 s explored). The test asks that it gets
-    through, not how soon."""
+    and replans along it as it sees more (9 plans); with the map it plans through the door
+    from the start (2 plans). It arrives only a little sooner (42.4 s against 44.6 s
+    explored): the map's way cuts close past the door's jamb, where the guard and the
+    profiler slow it down. The test asks that it gets through with fewer plans, not how
+    soon."""
     rooms = str(two_rooms(tmp_path / "rooms.yaml"))
     trip = ["--world", rooms, "--start", "3,2.5,0", "--goal", "3,7.5", "--duration", "200"]
     explored = run(trip, capsys)
@@ -123,3 +120,29 @@ def test_a_malformed_map_is_named(tmp_path, capsys, text, words):
     bad.write_text(text)
     assert main(["run", "--map", str(bad), "--quiet"]) == 2
     assert words in capsys.readouterr().err
+
+
+def test_the_nodes_share_one_reading_of_the_map_and_the_lidar_mapper_gets_its_walls(
+        tmp_path, monkeypatch):
+    import dataclasses
+
+    from optctl.app import registry
+
+    rooms = two_rooms(tmp_path / "rooms.yaml")
+    config = dataclasses.replace(CONFIG, static_map=dataclasses.replace(
+        CONFIG.static_map, file=str(rooms)))
+    reads = []
+    monkeypatch.setattr(registry, "read_map_yaml",
+                        lambda path: reads.append(path) or read_map_yaml(path))
+    registry._read_map.cache_clear()
+    for name in ("static_map", "pose_estimator", "lidar_mapper"):
+        node = registry.build_node(name, config, registry.RunContext(start=(3.0, 2.5, 0.0)))
+    assert len(reads) == 1
+    walls = node.mapper.prior
+    assert walls.walls.shape == read_map_yaml(rooms).cells.shape
+    x, y = walls.snap(np.array([10.0, 10.0, 18.0]), np.array([4.86, 4.5, 4.86]), 0.05)
+    assert (x[0], y[0]) == pytest.approx((10.025, 4.925))  # 4 cm short of the wall (y 4.9)
+    assert (x[1], y[1]) == (10.0, 4.5) and (x[2], y[2]) == (18.0, 4.86)  # away, the door
+    registry._read_map.cache_clear()
+    no_map = registry.build_node("lidar_mapper", CONFIG)
+    assert no_map.mapper.prior is None

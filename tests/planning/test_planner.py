@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -507,3 +508,45 @@ def test_a_robot_behind_a_desired_pose_gone_into_an_obstacle_plans_from_where_it
     first = sg.from_path_list(paths[-1])[0]
     assert (first.ref_x, first.ref_y) == pytest.approx((1.5, 4.8))
     assert paths[-1].from_robot
+
+
+def _boxes(seed: int, n: int = 160) -> np.ndarray:
+    """An 8 x 8 m room with 6-13 random boxes."""
+    rng = np.random.default_rng(seed)
+    occupied = np.zeros((n, n), bool)
+    occupied[:2, :] = occupied[-2:, :] = occupied[:, :2] = occupied[:, -2:] = True
+    for _ in range(rng.integers(6, 14)):
+        r, c = rng.integers(0, n, 2)
+        h, w = rng.integers(3, 40, 2)
+        occupied[r:r + h, c:c + w] = True
+    return occupied
+
+
+@pytest.mark.parametrize("seed", [143, 241])
+def test_where_the_weighted_search_cuts_a_corner_the_body_cannot_round_the_exact_one_is_tried(
+        seed):
+    """The small indoor robot (0.6 x 0.5 m padded) among boxes: the weighted search's way
+    at the side margin hugs a box diagonally and the body does not fit; the exact search's
+    way at that margin does, and is found before narrower margins and the lattice give up
+    (the planner said 'partial' here before)."""
+    from optctl.app.registry import footprint_policy, load_config
+    from perception.inflation import inflate
+    from perception.mapper_base import cost_model
+
+    config = load_config(Path(__file__).resolve().parents[2] / "configs" / "indoor_small.yaml")
+    occupied = _boxes(seed)
+    grid = CSpaceGrid(0.0, RES, 0.0, 0.0, inflate(occupied, np.ones_like(occupied),
+                                                  cost_model(config.lidar_mapper.grid,
+                                                             config.robot)))
+    rng = np.random.default_rng(seed + 99)
+    free = np.argwhere(grid.cells == 0)
+    a, b = free[rng.integers(len(free), size=2)]
+    start = ((a[1] + 0.5) * RES, (a[0] + 0.5) * RES, float(rng.uniform(-3, 3)))
+    goal = Goal((b[1] + 0.5) * RES, (b[0] + 0.5) * RES, None, 0.2)
+    planner = GridPlanner(config.planner, config.robot, policy=footprint_policy(config))
+    result = planner.plan(grid, start, [goal])
+    assert result.state == "ok", result.detail
+    assert planner.first_blocked_m(grid, result.segments) == math.inf
+    shortest = GridPlanner.shortest_way(config.planner, config.robot,
+                                        footprint_policy(config)).plan(grid, start, [goal])
+    assert sg.path_length_m(result.segments) < 1.3 * sg.path_length_m(shortest.segments)

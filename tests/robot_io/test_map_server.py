@@ -47,7 +47,7 @@ def test_trinary_scale_raw_and_negate_as_map_server_defines_them(tmp_path):
 @pytest.mark.parametrize("change, words", [
     (dict(yaw="0.5"), "yaw"), (dict(mode="bayes"), "mode"), (dict(free="0.9"), "free_thresh"),
     (dict(free="nan"), "free_thresh")])
-def test_a_map_yaml_map_server_would_refuse_is_a_clear_error(tmp_path, change, words):
+def test_a_map_yaml_map_server_would_refuse_is_a_clear_error(tmp_path, change, words, capfd):
     with pytest.raises(FormatError, match=words):
         read_map_yaml(map_files(tmp_path, **change))
     (tmp_path / "bare.yaml").write_text("image: none.pgm\nresolution: 0.05\n", "utf-8")
@@ -58,6 +58,7 @@ def test_a_map_yaml_map_server_would_refuse_is_a_clear_error(tmp_path, change, w
         "occupied_thresh: 0.65\nfree_thresh: 0.196\n", "utf-8")
     with pytest.raises(FormatError, match="not found"):
         read_map_yaml(tmp_path / "lost.yaml")
+    assert capfd.readouterr().err == ""  # the error is the one line: no OpenCV warning
 
 
 def test_what_we_write_reads_back_cell_for_cell(tmp_path):
