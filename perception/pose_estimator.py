@@ -108,15 +108,15 @@ class PoseEstimatorParams:
     odom_heading_sigma_rad_per_m: float = param(0.01, lo=0.0, hi=1.0,
                                                 doc="the heading drift unequal wheels give, "
                                                     "per metre travelled, the same way")
-    map_update_m: float = param(0.4, lo=0.0, hi=100.0,
+    map_update_m: float = param(0.2, lo=0.0, hi=100.0,
                                 doc="the localizer's own map takes a scan once the robot "
                                     "has driven this far since the last one it took ...")
     map_update_rad: float = param(0.9, lo=0.0, hi=10.0,
-                                  doc="... or turned this much (Hector SLAM's thresholds): a "
-                                      "scan taken standing or spinning on the spot adds no "
-                                      "wall the map lacks, only its pose's error, and a map "
-                                      "that takes each scan of a turn turns with the error "
-                                      "(intel_8 explored: 0.63 m off after 25 m, 0.29 m so)")
+                                  doc="... or turned this much (Hector SLAM's angle): a scan "
+                                      "taken standing or spinning on the spot adds little "
+                                      "the map lacks but its pose's error, and a map that "
+                                      "takes each scan of a turn turns with the error "
+                                      "(intel_8 explored: 0.63 m off after 25 m, 0.30 m so)")
     scan_lost_after_s: float = param(3.0, lo=0.0, hi=3600.0, open_lo=True,
                                      doc="no scan matched for this long: the status says "
                                          "lost (the estimate is dead reckoning, or GPS)")

@@ -154,9 +154,9 @@ def test_without_gps_scan_matching_holds_the_estimate_where_odometry_drifts():
     assert pso.ekf.pose_updates >= 0.9 * 100 * pso.params.scan_match_rate_hz
 
 
-def test_the_map_takes_a_scan_per_0_4_m_or_0_9_rad_not_each_scan_of_a_turn():
+def test_the_map_takes_a_scan_per_0_2_m_or_0_9_rad_not_each_scan_of_a_turn():
     """Mapped at every scan, each scan of a turn on the spot writes the walls again at the
-    heading error it was matched with, and the map turns with the error; every 0.4 m or
+    heading error it was matched with, and the map turns with the error; every 0.2 m or
     0.9 rad (the default) the map holds, and so does the estimate."""
     every, every_pso = drive_indoors(own_map_localizer(Config()),
                                      initial={"map_update_m": 0.0, "map_update_rad": 0.0})
@@ -164,10 +164,10 @@ def test_the_map_takes_a_scan_per_0_4_m_or_0_9_rad_not_each_scan_of_a_turn():
     rms = {name: float(np.sqrt(np.mean(e ** 2))) for name, e in (("every", every),
                                                                   ("spaced", spaced))}
     print(f"every scan: {every_pso.localizer.mapper.scans} scans mapped, max "
-          f"{every.max():.3f} m RMS {rms['every']:.3f} m; every 0.4 m or 0.9 rad: "
+          f"{every.max():.3f} m RMS {rms['every']:.3f} m; every 0.2 m or 0.9 rad: "
           f"{pso.localizer.mapper.scans} mapped, max {spaced.max():.3f} m RMS "
           f"{rms['spaced']:.3f} m")
-    assert pso.localizer.mapper.scans < 0.25 * every_pso.localizer.mapper.scans
+    assert pso.localizer.mapper.scans < 0.3 * every_pso.localizer.mapper.scans
     assert rms["spaced"] < 0.7 * rms["every"] and spaced.max() < every.max()
 
 
