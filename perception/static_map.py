@@ -73,7 +73,7 @@ class WallMask:
             _, labels = cv2.distanceTransformWithLabels(free, cv2.DIST_L2, 5,
                                                         labelType=cv2.DIST_LABEL_PIXEL)
             wall_rows, wall_cols = np.nonzero(self.walls)
-            by_label = np.zeros((labels.max() + 1, 2), dtype=np.int64)
+            by_label = np.zeros((labels.max() + 1, 2), dtype=np.int32)  # 8 B a cell
             by_label[labels[wall_rows, wall_cols]] = np.column_stack((wall_rows, wall_cols))
             self.nearest = by_label[labels]
         else:

@@ -35,10 +35,10 @@ def optimal_time_s(world, config: Config, goal: PoseGoal,
     cspace = CSpaceGrid(at_s, truth.resolution_m, truth.origin_x, truth.origin_y,
                         inflate(occupied, np.ones_like(occupied),
                                 cost_model(grid_params, config.robot)))
-    for planner in (GridPlanner.shortest_way(config.planner, config.robot,
-                                             footprint_policy(config)),
-                    GridPlanner(config.planner, config.robot, policy=footprint_policy(config))):
-        result = planner.plan(cspace, start, goal.alternatives)
+    policy = footprint_policy(config)  # one for both planners: its masks are per map
+    for make in (GridPlanner.shortest_way, GridPlanner):  # the second only if needed
+        result = make(config.planner, config.robot, policy).plan(cspace, start,
+                                                                 goal.alternatives)
         if result.state == "ok" and result.segments:
             return plan(list(result.segments), Limits.from_robot(config.robot)).time_s()
     return None

@@ -44,39 +44,31 @@ class Square(Node):
         super().__init__("square", rate_hz=20.0)
         self.out = self.advertise("cmd_vel", VelocityCommand)
         self.truth_in = self.subscribe("sim/ground_truth", GroundTruth, depth=1)
-        self.turn_left, self.leg_from = self.FIRST_TURN, None
-        self.heading = self.last_psi = None  # unwrapped
-        self.turns = 0  # quarter and full turns done
+        self.turning, self.leg_from = True, None
+        self.turned = self.last_psi = None  # radians turned since the start, unwrapped
+        self.turns = 0  # quarter turns done after the first full one
 
     def step(self, now):
         for truth in self.truth_in.take():
-            if self.last_psi is None:
-                self.heading = truth.psi
-            else:
-                self.heading += math.remainder(truth.psi - self.last_psi, 2 * math.pi)
+            self.turned = 0.0 if self.last_psi is None else \
+                self.turned + math.remainder(truth.psi - self.last_psi, 2 * math.pi)
             self.last_psi, self.position = truth.psi, (truth.x, truth.y)
-        if self.heading is None:
+        if self.turned is None:
             return
-        if self.turn_left is not None:
-            target = self.FIRST_TURN + self.TURN * self.turns
-            if self.heading - self._start_heading() >= target - 0.01:
-                self.turn_left, self.leg_from = None, self.position
+        if self.turning:
+            left = self.FIRST_TURN + self.TURN * self.turns - self.turned
+            if left <= 0.01:
+                self.turning, self.leg_from = False, self.position
                 speed, spin = 0.0, 0.0
             else:
-                speed, spin = 0.0, min(1.0, 2.0 * (target - (self.heading
-                                                            - self._start_heading())) + 0.1)
+                speed, spin = 0.0, min(1.0, 2.0 * left + 0.1)
         elif math.dist(self.position, self.leg_from) >= self.LEG_M:
             self.turns += 1
-            self.turn_left = self.TURN
+            self.turning = True
             speed, spin = 0.0, 0.0
         else:
             speed, spin = 0.8, 0.0
         self.out.publish(VelocityCommand(now, speed, spin))
-
-    def _start_heading(self) -> float:
-        if not hasattr(self, "_first"):
-            self._first = self.heading
-        return self._first
 
 
 def room() -> World:
