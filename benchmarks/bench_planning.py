@@ -99,7 +99,8 @@ def _replan(repeats: int) -> dict:
     times = []
     for i in range(repeats):
         bus = Bus()
-        node = PathPlanner(PlannerParams(), profile).bind(bus)
+        # the wall believed at once (no blocked_patience_s): the replan's cost is timed
+        node = PathPlanner(PlannerParams(blocked_patience_s=0.0), profile).bind(bus)
         bus.publish("pose_actual", PoseEstimate(0.0, 5.0, 25.0, 0.0))
         bus.publish("cspace/lidar", grid)
         bus.publish("pose_goal", PoseGoal(0.0, 1, (Goal(45.0, 25.0, 0.0),)))
