@@ -4,10 +4,11 @@
 ``map`` frame, ENU about a datum (x east, y north). The process is constant velocity with
 white acceleration; wheel odometry and the gyro are *measurements* of speed and spin
 (speed from both wheels' travel, spin from their difference and from the gyro plus its
-bias), so the gyro bias is estimated whenever the wheels say the robot turns slower or
-faster than the gyro, stopped most of all. The wheels' yaw rate is trusted the less the
-faster they turn (``wheel_spin_slip_fraction``: wheels slip and scrub on turns), so a slip
-turns the estimate with the gyro and is not learned as gyro bias. A gap in odometry is
+bias, the gyro's readings at their stamps integrated between two of them). With a gyro,
+the wheels' yaw rate is fused only at rest, where it is exactly zero and teaches the gyro
+its bias: driving, wheels slip on turns and unequal ones drift steadily, and the gyro
+alone turns the estimate. Without one, the wheels' yaw rate is trusted the less the
+faster they turn (``wheel_spin_slip_fraction``). A gap in odometry is
 crossed by the wheels' cumulative travel over it (:meth:`PoseEKF.bridge`), not by the
 constant-velocity model. GPS fixes are converted from latitude/longitude
 to ENU about the datum (``optctl.core.geodesy``; the datum is the configured one, config
@@ -61,11 +62,11 @@ class PoseEstimatorParams:
     gps_bias_time_constant_s: float = param(300.0, lo=0.0, hi=1e7, open_lo=True,
                                             doc="how slowly that error changes")
     wheel_spin_sigma_radps: float = param(0.05, lo=0.0, hi=10.0, open_lo=True,
-                                          doc="yaw rate from the wheels (slip, scrub)")
+                                          doc="yaw rate from the wheels (slip, scrub), "
+                                              "fused while driving only without a gyro")
     wheel_spin_slip_fraction: float = param(0.3, lo=0.0, hi=10.0,
                                             doc="... plus this share of it, 1 sigma (wheels "
-                                                "slipping on a turn; the gyro bias is then "
-                                                "learned where the wheels are sure: at rest)")
+                                                "slipping on a turn)")
     accel_sigma_mps2: float = param(1.0, lo=0.0, hi=100.0, open_lo=True,
                                     doc="process noise of speed (constant-velocity model)")
     spin_accel_sigma_radps3: float = param(2.0, lo=0.0, hi=100.0, open_lo=True,
@@ -152,6 +153,10 @@ GAP_SPEED_FACTOR = 1.5
 #: a relocalization a robot at rest confirms with this many scans fitting in a row (one
 #: that moves confirms it along relocalize_confirm_m): a stopped robot is not left lost
 RELOCALIZE_CONFIRM_SCANS = 20
+#: wheels slower than this (m/s) are at rest: the robot is not turning
+REST_SPEED_MPS = 1e-3
+#: ... and their yaw rate (zero) is this sure (rad/s): where the gyro's bias is learned
+REST_SPIN_SIGMA_RADPS = 1e-3
 #: how far back the filter's poses are kept, for a scan that arrives after newer odometry
 POSE_HISTORY_S = 1.0
 
@@ -333,10 +338,18 @@ class PoseEKF:
         p = self.params
         rows = [V, W]
         z = [speed, wheel_spin]
-        # the wheels' yaw rate is off by a share of itself where they slip or scrub, an
-        # error the gyro bias must not learn: turning, the gyro decides the heading
+        # the wheels' yaw rate is off by a share of itself where they slip or scrub
         r = [p.wheel_speed_sigma_mps ** 2 / 2,
              p.wheel_spin_sigma_radps ** 2 + (p.wheel_spin_slip_fraction * wheel_spin) ** 2]
+        if max(abs(speed), abs(wheel_spin) * self.track_m) <= REST_SPEED_MPS:
+            r[1] = REST_SPIN_SIGMA_RADPS ** 2  # wheels at rest: not turning, to the gyro too
+        elif gyro_z is not None:
+            # driving, the gyro alone decides the heading: the wheels' yaw rate is off by
+            # slip and, on unequal wheels, by the same share all along, and fused beside
+            # the gyro it would teach the bias that error (the heading then drifts as the
+            # wheels do: 0.21 rad in a minute at 0.5 m/s on wheels 0.4 % apart, against
+            # 0.001 so); at rest the wheels are exact and teach it the truth
+            rows, z, r = rows[:1], z[:1], r[:1]
         if gyro_z is not None:
             rows.append(-1)
             z.append(gyro_z)
@@ -588,6 +601,13 @@ class PoseEstimatorNode(Node):
                 self.ekf.reject("odom_travel_implausible")
         self._last_odom = m
         gyro = m.gyro_z if math.isfinite(m.gyro_z) else None
+        if (gyro is not None and dt is not None and dt <= self.params.odom_timeout_s
+                and math.isfinite(prev.gyro_z)):
+            # a gyro reads the rate at its stamp: the interval's mean is the trapezoid's
+            # (the end's rate alone puts a heading error of half the change in spin times
+            # the interval into each start and stop of a turn: 0.012 rad per 1.2 rad/s at
+            # 50 Hz, which the map then keeps)
+            gyro = 0.5 * (gyro + prev.gyro_z)
         self.ekf.update_odometry(m.stamp, 0.5 * (left + right), (right - left) / self.ekf.track_m,
                                  gyro)
         if self.localizer is not None and self.ekf.t is not None:

@@ -40,6 +40,11 @@ from planning.lattice import LatticeSearch, corners, shortcut
 #: the heading lattice searches the centre path's bounding box this much wider each side
 LATTICE_WINDOW_M = 3.0
 WINDOW_BLOCK = 32
+#: a robot whose footprint cannot turn where it stands (midway along a tight way, between
+#: the places the lattice turned it) drives on along its heading up to this far, in steps
+#: of this, to where the lattice can take over
+AHEAD_M = 1.0
+AHEAD_STEP_M = 0.1
 
 
 @dataclass(frozen=True)
@@ -300,9 +305,18 @@ class GridPlanner:
             if not result.reached:
                 plan_margins = [m for m in plan_margins if m < margin]
         if reached_any and self.params.lattice_fallback:
-            # the centre fits through: find where the footprint can turn
-            found = self._lattice_plan(grid, w, start, target, goal, prefix,
-                                       np.vstack([centre, (start_xy, target)]))
+            # the centre fits through: find where the footprint can turn, from here or, if
+            # it cannot turn here, a little further along its heading
+            around = np.vstack([centre, (start_xy, target)])
+            found = self._lattice_plan(grid, w, start, target, goal, prefix, around)
+            ahead_m = 0.0
+            while found is None and ahead_m < AHEAD_M - 1e-9:
+                ahead_m += AHEAD_STEP_M
+                leg = sg.line(*start, ahead_m, self.limits)
+                if math.isfinite(self.first_blocked_m(grid, (*prefix, leg))):
+                    break
+                found = self._lattice_plan(grid, w, sg.end_pose(leg), target, goal,
+                                           (*prefix, leg), around)
             if found is not None:
                 return found
         why = ("the footprint collides on every way the robot's centre could take (margins "

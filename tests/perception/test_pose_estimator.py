@@ -113,8 +113,10 @@ def test_outage_grows_smoothly_recovers_and_a_jump_is_gated():
     assert tamper.jumped == 1
     assert err[during].max() < 3.0
     # without GPS the position covariance grows, smoothly (the wheels' speed updates may
-    # trim it a little where it is correlated with speed, as at a stop)
-    assert var[during][-1] > 3 * var[during][0]
+    # trim it a little where it is correlated with speed, as at a stop), and covers the
+    # error it has (3x in the 30 s, to 0.46 m 1-sigma against 0.08 m of error)
+    assert var[during][-1] > 2 * var[during][0]
+    assert (err[during] ** 2 < var[during]).all()
     assert np.abs(np.diff(var[during])).max() < 1e-3
     assert step[during[1:]].max() < 0.03  # no jumps while dead reckoning (0.8 m/s: 1.6 cm)
     assert after.mean() < 0.4
@@ -293,3 +295,63 @@ def test_a_biased_receiver_does_not_drag_a_well_known_pose():
     # the offset is told apart from drift as the fixes accumulate (worst 0.62 m at 30 s)
     assert modelled[-1] < 0.15 and modelled.max() < 0.7
     assert ignored[-1] > 0.8
+
+
+def feed_odometry(node: PoseEstimatorNode, duration_s: float, speed_of, spin_of,
+                  wheel_difference: float = 0.0, gyro_bias_radps: float = 0.0,
+                  rate_hz: float = 50.0) -> np.ndarray:
+    """Drive ``node`` with the odometry of a robot whose speed (m/s) and spin (rad/s) are
+    functions of time: encoders integrated exactly (the right one reading
+    ``wheel_difference`` more), a gyro that reads the spin at its stamp plus a bias, as
+    the simulator's and a real IMU's do. Returns the heading error (rad) at each reading."""
+    track = node.ekf.track_m
+    dt = 1.0 / rate_hz
+    left = right = heading = 0.0
+    errors = []
+    for k in range(int(duration_s * rate_hz) + 1):
+        t = k * dt
+        if k:
+            steps = 20  # the wheels' travel and the heading integrated finely
+            for j in range(steps):
+                tj = t - dt + (j + 0.5) * dt / steps
+                v, w = speed_of(tj), spin_of(tj)
+                left += (v - w * track / 2) * dt / steps * (1 - wheel_difference / 2)
+                right += (v + w * track / 2) * dt / steps * (1 + wheel_difference / 2)
+                heading += w * dt / steps
+        v, w = speed_of(t), spin_of(t)
+        node.on_odometry(RawOdometry(t, left, right, v - w * track / 2, v + w * track / 2,
+                                     w + gyro_bias_radps))
+        errors.append(math.remainder(float(node.ekf.x[2]) - heading, 2 * math.pi))
+    return np.array(errors)
+
+
+def test_the_gyro_is_integrated_between_readings_so_a_turn_leaves_no_heading_error():
+    """A gyro reads the spin at its stamp. Taking that as the interval's mean (the end's
+    rate over the whole interval) lets the heading lead by half the interval times the
+    spin through a turn: 0.012 rad at 1.2 rad/s and 50 Hz, which a scan matched then
+    writes into the map. Integrated between two readings, it is exact."""
+    node = PoseEstimatorNode(PoseEstimatorParams(), RobotProfile())
+
+    def spin(t):  # on the spot: up to 1.2 rad/s in 0.5 s, held 2 s, down in 0.5 s
+        return 1.2 * min(max(t - 0.5, 0.0) / 0.5, 1.0, max(3.5 - t, 0.0) / 0.5)
+
+    errors = feed_odometry(node, 5.0, lambda t: 0.0, spin)
+    print(f"heading error through a 3 rad turn: {np.abs(errors).max():.4f} rad at most, "
+          f"{errors[-1]:+.4f} rad after it")
+    assert np.abs(errors).max() < 0.002
+
+
+def test_unequal_wheels_do_not_teach_the_gyro_bias_their_drift():
+    """Straight at 0.5 m/s for 60 s on wheels one 0.4 % larger than the other (0.012 rad
+    per metre for this track), a gyro biased 0.002 rad/s, its bias learned in 2 s at rest.
+    Fused beside the gyro while driving, the wheels' steady yaw rate teaches the bias their
+    error and the heading drifts as the wheels do (0.21 rad in the minute); the gyro
+    alone, its bias learned where the wheels stand still, keeps it within 0.002 rad."""
+    node = PoseEstimatorNode(PoseEstimatorParams(), RobotProfile())
+    errors = feed_odometry(node, 62.0, lambda t: 0.5 if t > 2.0 else 0.0, lambda t: 0.0,
+                           wheel_difference=0.004, gyro_bias_radps=0.002)
+    print(f"heading error after 30 m on unequal wheels: {errors[-1]:+.4f} rad (max "
+          f"{np.abs(errors).max():.4f}); gyro bias {node.ekf.gyro_bias:.4f} rad/s (true "
+          f"0.002)")
+    assert np.abs(errors).max() < 0.005
+    assert node.ekf.gyro_bias == pytest.approx(0.002, abs=0.0002)

@@ -284,9 +284,13 @@ def test_a_match_refined_with_the_prediction_counts_the_prediction_once():
 
 def test_spinning_on_the_spot_the_heading_does_not_lag_the_wheels():
     """Odometry speeds are an interval's means: they carry the filter across it (a heading
-    a tick behind, 0.01 rad at 1 rad/s and 100 Hz, rotates what a scan matcher maps)."""
+    a tick behind, 0.01 rad at 1 rad/s and 100 Hz, rotates what a scan matcher maps).
+    The robot stood a second first, as it does once switched on: the gyro's bias is then
+    known, and the turn's start is not taken for it."""
     ekf = PoseEKF(PoseEstimatorParams(), Config().robot, (0.0, 0.0, 0.0))
     dt, heading = 0.01, 0.0
+    for k in range(100):
+        ekf.update_odometry(k * dt - 1.0, 0.0, 0.0, 0.0)
     for k in range(201):  # 2 s at 100 Hz, spinning up at 4 rad/s^2 to 1 rad/s
         t0, t1 = max(0.0, (k - 1) * dt), k * dt
         turned = (min(t1, 0.25) ** 2 - min(t0, 0.25) ** 2) * 2.0 + max(0.0, t1 - max(t0, 0.25))

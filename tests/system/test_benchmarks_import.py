@@ -96,3 +96,18 @@ def test_the_jackal_crosses_a_barn_field_the_plain_stack_cannot(shared_data):
     assert ours["time_s"] <= 3 * barn.optimal_time_s  # a score of 1/3 or more (0.5 at best)
     plain = bench_barn.run_one(barn, bench_barn.baseline_config(config), seed=0)
     assert not plain["reached"] and not plain["collision"] and plain["result"] == "unreachable"
+
+
+def test_a_jackal_that_cannot_turn_where_it_stands_drives_on_to_where_it_can(shared_data):
+    """BARN world 207: a map update blocks the heading lattice's way midway, where the
+    padded body cannot turn; every way from there starts with a turn it cannot make. The
+    planner drives on along the heading to where the lattice turns it: reached, without a
+    contact (it stood wedged there, 40 plans from one pose, until it gave up:
+    ``unreachable``)."""
+    from benchmarks import bench_barn
+    from optctl.app.registry import load_config
+
+    (barn,) = [w for w in bench_barn.load_worlds(shared_data / "barn") if w.index == 207]
+    ours = bench_barn.run_one(barn, load_config(bench_barn.CONFIG), seed=0)
+    assert ours["reached"] and not ours["collision"], ours["result"]
+    assert ours["time_s"] <= 4 * barn.optimal_time_s
