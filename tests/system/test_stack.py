@@ -178,15 +178,17 @@ def test_a_wall_corner_no_sensor_has_seen_is_not_swept_into(shared_data, capsys)
     # is a wall whose corner is 4 cm behind the body. No sensor sees that corner (the LIDAR
     # looks ahead, the sonar cones pass it by), only the wall face beside it. The first
     # spin of every plan swept the rear corner into it (6 contacts). A cell next to a seen
-    # obstacle that no sensor has seen may be part of it: the spin is refused, the
-    # corridors are too narrow for the body, and the goal is reported unreachable at once.
+    # obstacle that no sensor has seen may be part of it: the spin is refused. The robot
+    # drives on along its heading to where the heading lattice can turn it, down corridors
+    # too narrow for the body to reach the goal (its cell turns out to be wall once seen),
+    # and the goal is given up after planner.give_up_s (30 s): unreachable, no contact.
     maps = shared_data / "movingai"
     status = main(["run", "--world", str(maps / "maps" / "den312d.map"), "--resolution",
                    "0.5", "--scen", str(maps / "scen" / "den312d.map.scen"), "--index", "40",
-                   "--duration", "30", "--quiet", "--json"])
+                   "--duration", "60", "--quiet", "--json"])
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["collisions"] == 0 and summary["result"] == "unreachable"
-    assert status == 3 and summary["sim_time_s"] < 15.0
+    assert status == 3 and summary["sim_time_s"] < 45.0
 
 
 def test_default_world_goals_are_the_run_goals():
