@@ -459,13 +459,21 @@ def _pull(w, cells, x0, y0, x1, y1):
 
 
 @nb.njit(cache=True, nogil=True)
+def _edge_costs(w, pts):
+    """The highest ``w`` on each edge of a polyline (cell units), ``[k]`` the edge into
+    waypoint ``k`` (``[0]`` is 0)."""
+    edge_max = np.zeros(len(pts))
+    for i in range(len(pts) - 1):
+        edge_max[i + 1] = line_cost(w, pts[i, 0], pts[i, 1], pts[i + 1, 0], pts[i + 1, 1])
+    return edge_max
+
+
+@nb.njit(cache=True, nogil=True)
 def _pull_polyline(w, pts):
     """Greedy line-of-sight reduction of a collision-free polyline (cell units), with the
     same rule as :func:`_pull`: a shortcut may not touch higher ``w`` than what it replaces."""
     n = len(pts)
-    edge_max = np.empty(n)
-    for i in range(n - 1):
-        edge_max[i + 1] = line_cost(w, pts[i, 0], pts[i, 1], pts[i + 1, 0], pts[i + 1, 1])
+    edge_max = _edge_costs(w, pts)
     out = np.empty((n, 2))
     out[0] = pts[0]
     count = 1
@@ -480,6 +488,48 @@ def _pull_polyline(w, pts):
             allowed = edge_max[i + 1]
     out[count] = pts[n - 1]
     return out[:count + 1].copy()
+
+
+@nb.njit(cache=True, nogil=True)
+def straighten(w, pts, tolerance_cells):
+    """A pulled string (cell units) pulled again, from each waypoint kept to the furthest
+    one a free chord reaches that either touches no higher ``w`` than the stretch it
+    replaces or passes within ``tolerance_cells`` of every waypoint it drops.
+
+    :func:`_pull` shortcuts only to the next turn, so where a weighted search's way
+    wanders off a corridor's middle and back (each turn a spin or a slow arc for the
+    robot) it stays; and a cost field's ridge at an angle to the grid is a staircase whose
+    one-cell jogs touch cells a hair costlier beside it, which the tolerance forgives."""
+    n = len(pts)
+    edge_max = _edge_costs(w, pts)
+    kept = np.zeros(n, dtype=np.int64)  # the indices of the waypoints kept, in order
+    count, anchor = 1, 0
+    while anchor < n - 1:
+        ax, ay = pts[anchor, 0], pts[anchor, 1]
+        reach = anchor + 1
+        for j in range(n - 1, anchor + 1, -1):
+            chord = line_cost(w, ax, ay, pts[j, 0], pts[j, 1])
+            if not chord < np.inf:
+                continue
+            replaced = 0.0
+            for k in range(anchor + 1, j + 1):
+                replaced = max(replaced, edge_max[k])
+            ok = chord <= replaced
+            if not ok:
+                dx, dy = pts[j, 0] - ax, pts[j, 1] - ay
+                slack = tolerance_cells * math.hypot(dx, dy)
+                ok = True
+                for k in range(anchor + 1, j):
+                    if abs((pts[k, 0] - ax) * dy - (pts[k, 1] - ay) * dx) > slack:
+                        ok = False
+                        break
+            if ok:
+                reach = j
+                break
+        kept[count] = reach
+        count += 1
+        anchor = reach
+    return pts[kept[:count]]
 
 
 @nb.njit(cache=True, nogil=True)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -34,7 +34,7 @@ from planning import segments as sg
 from planning.bug import follow_boundary
 from planning.fitting import arc_limits, fit_segments
 from planning.footprint import FootprintPolicy
-from planning.grid_search import GridSearch, line_cost
+from planning.grid_search import GridSearch, line_cost, straighten
 from planning.lattice import LatticeSearch, corners, shortcut
 
 #: the heading lattice searches the centre path's bounding box this much wider each side
@@ -45,6 +45,17 @@ WINDOW_BLOCK = 32
 #: of this, to where the lattice can take over
 AHEAD_M = 1.0
 AHEAD_STEP_M = 0.1
+#: a waypoint this close (cells) to the free chord between its neighbours is dropped
+JOG_CELLS = 1.0
+#: a way kept off the C-space obstacles is taken over the tightest way only while it
+#: takes at most this much longer (a margin is comfort, not worth a tour of the building)
+MARGIN_DETOUR = 1.25
+#: places where the body does not fit on the centre's way, blocked one by one, before the
+#: planner says there is no way
+TIGHT_TRIES = 5
+#: a way round a tight place that keeps a margin the long way is taken only while at most
+#: this much of it lies in unseen space, m
+UNSEEN_TOUR_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -98,6 +109,18 @@ class PlannerParams:
                                  "obstacle this long with no new goal and no path found "
                                  "meanwhile: report gave_up (optctl run then ends, "
                                  "exit status 3)")
+
+
+@dataclass
+class _Ladder:
+    """What the margin ladder found: a way the body fits on, or what is left to go on."""
+
+    found: PlanResult | None = None
+    tried: list[float] = field(default_factory=list)  # the margins searched, m
+    centre: np.ndarray | None = None  # the centre's last way found (cells)
+    tight: tuple[PathSegment, ...] | None = None  # the last margin-0 way the body hit
+    last: object = None  # the last search's result, reached or not
+    tour: bool = False  # found keeps a margin the long way round; the tightest way collided
 
 
 @dataclass(frozen=True)
@@ -270,6 +293,120 @@ class GridPlanner:
         return None, PlanResult("goal_blocked", detail=f"goal ({goal.x:.2f}, {goal.y:.2f}) is "
                                 "inside an obstacle", goal=goal)
 
+    def _around_tight_places(self, grid, w, ladder: _Ladder, start, start_xy, target,
+                             goal: Goal, prefix, moved: float) -> PlanResult | None:
+        """The margins tried again with the place where the body first collides on the
+        tightest way blocked, up to ``TIGHT_TRIES`` places: another way round may fit where
+        the body does not fit through this gap (nor the lattice turn it through). Said to
+        have no way, the robot followed the boundary and wandered the dead end before it."""
+        res = grid.resolution_m
+        radius = self.policy.circumscribed_radius_m / res
+        keep = radius + 2.0  # cells: a place this near the start or goal cannot be avoided
+        blocked, tour = w.copy(), None
+        n = int(math.ceil(radius))
+        dr, dc = np.mgrid[-n:n + 1, -n:n + 1]
+        disk = np.hypot(dr, dc) <= radius
+        for _ in range(TIGHT_TRIES):
+            if ladder.tight is None:
+                break
+            bad, poses = self.policy.blocked_at(grid, ladder.tight, first_only=True,
+                                                from_robot=True)
+            x, y = poses[int(np.argmax(bad)), :2]
+            col, row = (x - grid.origin_x) / res, (y - grid.origin_y) / res
+            if min(math.hypot(col - start_xy[0], row - start_xy[1]),
+                   math.hypot(col - target[0], row - target[1])) < keep:
+                break
+            c, r = int(col), int(row)
+            r0, r1 = max(r - n, 0), min(r + n + 1, w.shape[0])
+            c0, c1 = max(c - n, 0), min(c + n + 1, w.shape[1])
+            patch = disk[r0 - (r - n):r1 - (r - n), c0 - (c - n):c1 - (c - n)]
+            blocked[r0:r1, c0:c1][patch] = np.inf
+            ladder = self._margin_ladder(grid, blocked, start, start_xy, target, goal, prefix,
+                                         moved)
+            if ladder.found is not None:
+                found = replace(ladder.found, detail=f"{ladder.found.detail}, round a gap the "
+                                "body does not fit")
+                if not ladder.tour:
+                    return found
+                if tour is None and self._unseen_m(grid, found.segments) <= UNSEEN_TOUR_M:
+                    tour = found  # a shorter way may fit past the next tight place
+        return tour
+
+    @staticmethod
+    def _unseen_m(grid, segs) -> float:
+        """Metres of a way over cells no sensor has seen (a way round them is a guess: a
+        gap seen too narrow, once near, is often a smeared map that the next scans open)."""
+        poses, _ = sg.sample_path(segs, grid.resolution_m)
+        res = grid.resolution_m
+        cols = np.clip(((poses[:, 0] - grid.origin_x) / res).astype(int), 0,
+                       grid.cells.shape[1] - 1)
+        rows = np.clip(((poses[:, 1] - grid.origin_y) / res).astype(int), 0,
+                       grid.cells.shape[0] - 1)
+        return float(np.count_nonzero(grid.cells[rows, cols] < 0)) * res
+
+    def _margin_ladder(self, grid, w, start, start_xy, target, goal: Goal, prefix,
+                       moved: float) -> _Ladder:
+        """The centre's way searched with room for the footprint's sides, then to spin
+        anywhere, then without (shortest: the other way round), until the body fits on one;
+        a search that finds no way leaves only the narrower margins to try."""
+        _, side, spin = self.margins(grid)
+        plan_margins = [0.0, side, spin] if self.shortest else [side, spin, 0.0]
+        ladder, kept = _Ladder(), None
+        while plan_margins:
+            margin = plan_margins.pop(0)
+            ladder.tried.append(margin)
+            wm = w if margin == 0 else self._with_margin(grid, w, margin, start_xy, target)
+            # the weighted search's way can cut a corner the body cannot round where the
+            # exact search's (hugging nothing it need not) fits: that one before narrower
+            for weight in dict.fromkeys((self.params.heuristic_weight, 1.0)):
+                ladder.last = self._search.search(
+                    wm, start_xy, target, uniform=False, heuristic_weight=weight,
+                    coarse=w.size > self.params.coarse_above_cells)
+                if not ladder.last.reached:
+                    break
+                ladder.centre = ladder.last.waypoints
+                segs, fits = self._fit_way(grid, wm, ladder.centre, start[2], goal.psi, prefix)
+                if not fits:
+                    ladder.tight = segs if margin == 0 else ladder.tight
+                    continue
+                how = f"kept {margin:.2f} m off the C-space obstacles" if margin > 0 else ""
+                found = _found(segs, how, goal, moved)
+                if kept is not None and (found.estimated_time_s * MARGIN_DETOUR
+                                         >= kept.estimated_time_s):
+                    found = kept  # the tight way saves too little for its tightness
+                if (found is kept or margin == 0 or self.shortest
+                        or not self._detour(segs, start_xy, target, grid.resolution_m)):
+                    ladder.found = found
+                    return ladder
+                # a margin's way that goes the long way round: against the tightest way
+                kept, plan_margins = found, [0.0]
+                break
+            if not ladder.last.reached:
+                plan_margins = [m for m in plan_margins if m < margin]
+        ladder.found, ladder.tour = kept, kept is not None
+        return ladder
+
+    def _fit_way(self, grid, w, centre, start_psi, goal_psi, prefix
+                 ) -> tuple[tuple[PathSegment, ...], bool]:
+        """Segments along the centre's way (cells) straightened, or where the body collides
+        on that (a chord free for the centre can leave a narrow way's middle, which the
+        body needs) along the way as searched; and whether the body fits on them."""
+        origin = (grid.origin_x, grid.origin_y)
+        segs, straight = (), straighten(w, centre, JOG_CELLS)
+        for points in (straight, centre) if len(straight) < len(centre) else (centre,):
+            segs = sg.concatenate(prefix, self._fit(grid, w, points * grid.resolution_m
+                                                    + origin, start_psi, goal_psi))
+            if not math.isfinite(self.first_blocked_m(grid, segs)):
+                return segs, True
+        return segs, False
+
+    @staticmethod
+    def _detour(segs, start_xy, target, res: float) -> bool:
+        """Is a way longer than ``MARGIN_DETOUR`` times the straight line (a tighter way may
+        be much shorter; any shorter way cannot save enough to be worth searching for)?"""
+        straight_m = math.hypot(target[0] - start_xy[0], target[1] - start_xy[1]) * res
+        return sg.path_length_m(segs) > MARGIN_DETOUR * straight_m
+
     def _plan_one(self, grid, w, start, start_xy, goal: Goal, prefix) -> PlanResult:
         target, failure = self._goal_cell(grid, w, goal)
         if failure is not None:
@@ -278,32 +415,11 @@ class GridPlanner:
         search_goal = target
         moved = math.hypot(target[0] * res + grid.origin_x - goal.x,
                            target[1] * res + grid.origin_y - goal.y)
-        _, side, spin = self.margins(grid)
-        # first with room for the footprint's sides, then to spin anywhere, then without
-        # (shortest: the other way round); a search that finds no way leaves only the
-        # narrower margins to try
-        plan_margins = [0.0, side, spin] if self.shortest else [side, spin, 0.0]
-        tried, reached_any = [], False
-        while plan_margins:
-            margin = plan_margins.pop(0)
-            tried.append(margin)
-            wm = w if margin == 0 else self._with_margin(grid, w, margin, start_xy, target)
-            # the weighted search's way can cut a corner the body cannot round where the
-            # exact search's (hugging nothing it need not) fits: that one before narrower
-            for weight in dict.fromkeys((self.params.heuristic_weight, 1.0)):
-                result = self._search.search(wm, start_xy, search_goal, uniform=False,
-                                             heuristic_weight=weight,
-                                             coarse=w.size > self.params.coarse_above_cells)
-                if not result.reached:
-                    break
-                reached_any, centre = True, result.waypoints
-                points = result.waypoints * res + (grid.origin_x, grid.origin_y)
-                segs = sg.concatenate(prefix, self._fit(grid, wm, points, start[2], goal.psi))
-                if not math.isfinite(self.first_blocked_m(grid, segs)):
-                    how = f"kept {margin:.2f} m off the C-space obstacles" if margin > 0 else ""
-                    return _found(segs, how, goal, moved)
-            if not result.reached:
-                plan_margins = [m for m in plan_margins if m < margin]
+        ladder = self._margin_ladder(grid, w, start, start_xy, target, goal, prefix, moved)
+        if ladder.found is not None:
+            return ladder.found
+        centre, result, tried = ladder.centre, ladder.last, ladder.tried
+        reached_any = centre is not None
         if reached_any and self.params.lattice_fallback:
             # the centre fits through: find where the footprint can turn, from here or, if
             # it cannot turn here, a little further along its heading
@@ -319,6 +435,10 @@ class GridPlanner:
                                            (*prefix, leg), around)
             if found is not None:
                 return found
+        found = self._around_tight_places(grid, w, ladder, start, start_xy, target, goal,
+                                          prefix, moved)
+        if found is not None:
+            return found
         why = ("the footprint collides on every way the robot's centre could take (margins "
                f"{', '.join(f'{m:.2f}' for m in tried)} m"
                + (", and the heading lattice)" if self.params.lattice_fallback else ")")

@@ -550,3 +550,119 @@ def test_where_the_weighted_search_cuts_a_corner_the_body_cannot_round_the_exact
     shortest = GridPlanner.shortest_way(config.planner, config.robot,
                                         footprint_policy(config)).plan(grid, start, [goal])
     assert sg.path_length_m(result.segments) < 1.3 * sg.path_length_m(shortest.segments)
+
+
+@pytest.mark.parametrize("angle_rad", [-1.25, 0.4, 2.2])
+def test_a_corridor_at_an_odd_angle_is_driven_as_one_straight_line(angle_rad):
+    """A corridor the grid's axes do not run along: the weighted search's way leaves the
+    start on a diagonal and joins the middle later, and the cost field's ridge down the
+    middle is a staircase of cells. Pulled only to the next turn, both stayed, each turn a
+    spin or a slow arc (on the Intel building's 35 m trip the plan took 1.17x the shortest
+    way's time for them); the planner's way is the one straight line."""
+    import cv2
+
+    from optctl.app.registry import footprint_policy, load_config
+    from optctl.control.speed_plan import Limits, plan
+    from perception.inflation import inflate
+    from perception.mapper_base import cost_model
+
+    config = load_config(Path(__file__).resolve().parents[2] / "configs" / "indoor_small.yaml")
+    length_m, width_m, centre = 12.0, 1.3, np.array([8.0, 8.0])
+    along = np.array([math.cos(angle_rad), math.sin(angle_rad)])
+    across = np.array([-along[1], along[0]])
+    corners = [centre + sa * along * length_m / 2 + sw * across * width_m / 2
+               for sa, sw in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    free = np.zeros((320, 320), dtype=np.uint8)
+    cv2.fillPoly(free, [np.round(np.array(corners) / RES).astype(np.int32)], 1)
+    occupied = free == 0
+    grid = CSpaceGrid(0.0, RES, 0.0, 0.0, inflate(occupied, np.ones_like(occupied),
+                                                  cost_model(config.lidar_mapper.grid,
+                                                             config.robot)))
+    a, b = centre - along * (length_m / 2 - 1.0), centre + along * (length_m / 2 - 1.0)
+    planner = GridPlanner(config.planner, config.robot, policy=footprint_policy(config))
+    result = planner.plan(grid, (a[0], a[1], angle_rad), [Goal(b[0], b[1])])
+    assert result.state == "ok", result.detail
+    assert planner.first_blocked_m(grid, result.segments) == math.inf
+    spins = [s for s in result.segments if s.seg_type == SegType.SPIN_IN_PLACE
+             and abs(s.length) > 0.05]
+    assert not spins
+    limits = Limits.from_robot(config.robot)
+    straight = plan([sg.line(a[0], a[1], angle_rad, length_m - 2.0, planner.limits)], limits)
+    assert plan(list(result.segments), limits).time_s() <= 1.03 * straight.time_s()
+
+
+def test_a_tight_gap_is_taken_rather_than_a_tour_that_keeps_a_margin():
+    """A post narrows a corridor to a gap the small robot's body fits through only without
+    the side margin; the way round keeps the margin but is twice as long. The planner took
+    the tour (in the Freiburg building, explored, a 55 m tour for a 19 m trip, and the
+    robot shuttled between the two); it takes the gap."""
+    from optctl.app.registry import footprint_policy, load_config
+    from perception.inflation import inflate
+    from perception.mapper_base import cost_model
+
+    config = load_config(Path(__file__).resolve().parents[2] / "configs" / "indoor_small.yaml")
+    occupied = np.zeros((120, 200), dtype=bool)  # 10 x 6 m
+    occupied[:, :2] = occupied[:, -2:] = occupied[:2, :] = occupied[-2:, :] = True
+    occupied[32:34, 30:170] = True  # the corridor's far wall at y = 1.6 m, open at both ends
+    occupied[2:19, 100] = True  # a post from the near wall: a 0.65 m gap
+    grid = CSpaceGrid(0.0, RES, 0.0, 0.0, inflate(occupied, np.ones_like(occupied),
+                                                  cost_model(config.lidar_mapper.grid,
+                                                             config.robot)))
+    planner = GridPlanner(config.planner, config.robot, policy=footprint_policy(config))
+    result = planner.plan(grid, (2.0, 0.8, 0.0), [Goal(8.0, 0.8)])
+    assert result.state == "ok", result.detail
+    assert planner.first_blocked_m(grid, result.segments) == math.inf
+    assert sg.path_length_m(result.segments) < 1.1 * 6.0
+
+
+def _two_channels():
+    """A 2 m wall between the start and the goal, pierced by two 0.7 m channels: a short
+    one with two square bends the small robot's padded 0.6 x 0.5 m body cannot turn in,
+    and a straight one 8 m away. The centre fits through both, no margin fits either."""
+    from optctl.app.registry import footprint_policy, load_config
+    from perception.inflation import inflate
+    from perception.mapper_base import cost_model
+
+    config = load_config(Path(__file__).resolve().parents[2] / "configs" / "indoor_small.yaml")
+    occupied = room(240)[:160]  # 12 x 8 m
+    occupied[-2:, :] = True
+    occupied[60:100, :] = True  # the wall, y 3..5 m
+    occupied[60:90, 40:54] = occupied[76:90, 40:78] = occupied[76:100, 64:78] = False
+    occupied[60:100, 210:224] = False  # the straight channel, x 10.5..11.2 m
+    cells = inflate(occupied, np.ones_like(occupied), cost_model(config.lidar_mapper.grid,
+                                                                 config.robot))
+    planner = GridPlanner(config.planner, config.robot, policy=footprint_policy(config))
+    corners = np.array(config.robot.footprint)
+    body = corners + np.sign(corners) * config.robot.footprint_padding_m
+    return occupied, cells, planner, body
+
+
+def test_a_gap_the_body_cannot_turn_in_is_passed_by_another_way_round():
+    """The tightest way is through the bends, so every margin's way collided and the
+    planner said there was no way (the robot followed the wall into the dead end); it
+    drives the straight channel."""
+    occupied, cells, planner, body = _two_channels()
+    grid = CSpaceGrid(0.0, RES, 0.0, 0.0, cells)
+    result = planner.plan(grid, (2.35, 1.5, math.pi / 2), [Goal(3.55, 6.5)])
+    assert result.state == "ok", result.detail
+    assert swept_contacts(occupied, result.segments, body) == 0
+    poses, _ = sg.sample_path(result.segments, 0.05)
+    assert poses[:, 0].max() > 10.5  # through the straight channel
+    assert sg.path_length_m(result.segments) < 1.1 * (math.hypot(10.85 - 2.35, 3.0 - 1.5)
+                                                      + 2.0 + math.hypot(10.85 - 3.55, 1.5))
+
+
+def test_no_tour_through_unseen_space_round_a_gap_seen_too_tight():
+    """The same walls, but no sensor has seen either side of the straight channel: the
+    way round is a guess 3x longer, where a gap seen too narrow from afar is often a
+    smeared map that opens once near (in the Freiburg building, explored, the robot took
+    65 m tours through the unseen and back for a gap it then drove through). The planner
+    says there is no way, and the partial path stays this side of the unseen."""
+    occupied, cells, planner, _ = _two_channels()
+    cells = cells.copy()
+    cells[2:60, 180:238] = cells[100:158, 180:238] = -1  # x 9..11.9 m, both sides
+    grid = CSpaceGrid(0.0, RES, 0.0, 0.0, cells)
+    result = planner.plan(grid, (2.35, 1.5, math.pi / 2), [Goal(3.55, 6.5)])
+    assert result.state == "partial", result.detail
+    poses, _ = sg.sample_path(result.segments, 0.05)
+    assert poses[:, 0].max() < 9.0
