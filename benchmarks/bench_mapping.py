@@ -3,10 +3,10 @@
 Scans are cast in a 60 x 60 m simulated world of walls and boxes (``robot_io.sim``):
 181 beams over 180° (SICK LMS291-like) and 1081 over 270°, 30 m range, 0.05 m grid. Peers
 measured in the same run: the same integration as a plain per-beam Bresenham loop in
-Python (same update rule: hits first, each cell once per scan), and scipy's exact EDT
-against OpenCV's for the full C-space. ``inflate_incremental_ms`` is the median time to
-bring the C-space up to date after one scan on a mapped area. Run it 2-3 times on a loaded
-machine and take the best.
+Python (same update rule: returns pushed into their surfaces, hits first, each cell once
+per scan), and scipy's exact EDT against OpenCV's for the full C-space.
+``inflate_incremental_ms`` is the median time to bring the C-space up to date after one
+scan on a mapped area. Run it 2-3 times on a loaded machine and take the best.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from optctl.core.output import emit
 from optctl.core.robot import MountPose, RobotProfile
 from perception.grid import GridParams, LogOddsGrid
 from perception.inflation import inflate
-from perception.lidar_mapper import LidarMapper, LidarMapperParams
+from perception.lidar_mapper import LidarMapper, LidarMapperParams, into_surfaces
 from perception.raycast import bresenham_cells
 from robot_io.sim.scene import Box, Wall
 from robot_io.sim.world import World
@@ -76,31 +76,41 @@ def scans_per_s(scans) -> tuple[float, LidarMapper]:
 
 
 def naive_integrate(grid: LogOddsGrid, scan: LaserScan, pose, stamp: int,
-                    mark: dict) -> None:
-    """The same update as the kernel, in plain Python: per beam, Bresenham, per cell."""
+                    mark: dict, return_depth_m: float = LidarMapperParams().return_depth_m
+                    ) -> None:
+    """The same update as the kernel, in plain Python: per beam, Bresenham, per cell (the
+    returns pushed into their surfaces as the mapper does, ``return_depth_m``)."""
     model = grid.model
     x, y, psi = pose
     sc, sr = grid.to_cells(x, y)
     c0, r0 = int(math.floor(sc)), int(math.floor(sr))
-    ends = []
+    world = []
     for i, r in enumerate(scan.ranges.tolist()):
         if math.isnan(r) or r < scan.range_min:
             continue
         hit = r <= scan.range_max
         length = r if hit else 8.0
         a = psi + scan.angle_min + i * scan.angle_increment
-        ec, er = grid.to_cells(x + length * math.cos(a), y + length * math.sin(a))
-        ends.append((int(math.floor(ec)), int(math.floor(er)), hit))
+        world.append((x + length * math.cos(a), y + length * math.sin(a), hit))
+    ex, ey, hits = (np.array(v) for v in zip(*world, strict=True))
+    margins = np.full(len(ex), model.hit_margin_cells)
+    if return_depth_m > 0:
+        ex, ey, margins = into_surfaces(ex, ey, x, y, hits.astype(bool), return_depth_m,
+                                        model.hit_margin_cells)
+    ends = []
+    for wx, wy, hit, margin in zip(ex, ey, hits, margins, strict=True):
+        ec, er = grid.to_cells(wx, wy)
+        ends.append((int(math.floor(ec)), int(math.floor(er)), bool(hit), int(margin)))
     h, w = grid.shape
     lo = grid.logodds
-    for c, r, hit in ends:
+    for c, r, hit, _ in ends:
         if hit and 0 <= r < h and 0 <= c < w and mark.get((r, c)) != stamp:
             mark[(r, c)] = stamp
             lo[r, c] = min(model.hi, max(model.lo, lo[r, c] + model.hit))
-    for c, r, hit in ends:
+    for c, r, hit, margin in ends:
         cells = bresenham_cells(c0, r0, c, r)
         if hit:
-            cells = cells[:max(0, len(cells) - 1 - model.hit_margin_cells)]
+            cells = cells[:max(0, len(cells) - 1 - margin)]
         for cc, rr in cells:
             if not (0 <= rr < h and 0 <= cc < w):
                 break

@@ -149,8 +149,10 @@ class LogOddsGrid:
         return self._stamp
 
     def integrate(self, sensor_x: float, sensor_y: float, end_x: np.ndarray,
-                  end_y: np.ndarray, hit: np.ndarray) -> int:
-        """One scan from the sensor at world (x, y) to beam ends; ``hit`` marks returns.
+                  end_y: np.ndarray, hit: np.ndarray, margins: np.ndarray | None = None
+                  ) -> int:
+        """One scan from the sensor at world (x, y) to beam ends; ``hit`` marks returns,
+        ``margins`` each ray's hit margin in cells (default: the model's for all).
 
         The caller grows the grid first (``ensure_contains``); rays are cut at its edge.
         Returns the number of cell updates.
@@ -162,7 +164,9 @@ class LogOddsGrid:
             self.logodds, self.mark, self.flags, self.extent, TILE_SHIFT, self._next_stamp(),
             float(sx), float(sy), np.ascontiguousarray(ex, dtype=np.float64),
             np.ascontiguousarray(ey, dtype=np.float64), np.ascontiguousarray(hit, dtype=bool),
-            m.hit, m.miss, m.lo, m.hi, m.occupied_above, m.free_below, m.hit_margin_cells)
+            m.hit, m.miss, m.lo, m.hi, m.occupied_above, m.free_below,
+            np.full(len(ex), m.hit_margin_cells, dtype=np.int64) if margins is None
+            else np.ascontiguousarray(margins, dtype=np.int64))
 
     def apply(self, rows: np.ndarray, cols: np.ndarray, deltas: np.ndarray) -> int:
         """Add log-odds ``deltas`` to cells, each at most once per call, first entry wins."""

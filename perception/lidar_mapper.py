@@ -29,6 +29,13 @@ from perception.grid import GridParams, LogOddsModel
 from perception.mapper_base import GridMapperNode, build_grid
 from perception.static_map import WallMask
 
+#: neighbouring returns further apart than this, or a return further off their chord, do
+#: not tell the surface it lies on (see ``into_surfaces``)
+SURFACE_CHORD_M = 1.0
+SURFACE_BEND_M = 0.03
+#: a beam this close to a surface's normal meets it face-on (see ``into_surfaces``)
+FACE_ON_RAD = math.radians(30.0)
+
 
 @dataclass(frozen=True)
 class LidarMapperParams:
@@ -46,7 +53,21 @@ class LidarMapperParams:
     expected_beams: int = param(0, lo=0, hi=100000, doc="0: any beam count")
     hit_margin_m: float = param(0.1, lo=0.0, hi=10.0,
                                 doc="a return's ray clears nothing this close to its end "
-                                    "(keeps walls seen at grazing angles)")
+                                    "(keeps walls seen at grazing angles); with "
+                                    "return_depth_m, a ray that meets its surface face-on "
+                                    "keeps none")
+    return_depth_m: float = param(0.02, lo=0.0, hi=0.5,
+                                  doc="a return marks the cell this much into the surface "
+                                      "it lies on (along the surface's normal, from the "
+                                      "neighbouring returns): a return marks the cell its "
+                                      "point lies in, which draws every face half a cell "
+                                      "in front of the surface on average, a whole one "
+                                      "where range noise spreads returns over a cell edge "
+                                      "(doors narrow by two cells), and a ray that meets "
+                                      "the surface within 30 degrees of face-on clears "
+                                      "the cell in front again (no hit margin); a return "
+                                      "at an object's silhouette stays where it is; 0: "
+                                      "every return where it lies")
     prior_snap_m: float = param(0.05, lo=0.0, hi=1.0,
                                 doc="with a prior map: a return this close to one of its "
                                     "walls is that wall, marked in it (range noise and the "
@@ -76,6 +97,41 @@ def check_geometry(scan: LaserScan, expected_beams: int = 0) -> str | None:
     if not (math.isfinite(scan.range_max) and scan.range_max > 0 and scan.range_min >= 0):
         return "bad_geometry"
     return None
+
+
+def into_surfaces(ex: np.ndarray, ey: np.ndarray, sx: float, sy: float, hit: np.ndarray,
+                  depth_m: float, margin_cells: int
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Returns pushed ``depth_m`` into the surface they lie on, along its normal, and each
+    ray's hit margin (cells): 0 where the surface faces the beam within ``FACE_ON_RAD``,
+    ``margin_cells`` elsewhere.
+
+    The surface is the chord between the neighbouring returns (beams in scan order), where
+    both return within ``SURFACE_CHORD_M`` of each other and the return lies on their chord
+    within ``SURFACE_BEND_M``. At a silhouette or a depth step there is none: the return
+    stays where it is (a grazing beam must not grow an object sideways) and keeps the
+    margin. A beam that meets its surface face-on runs through none of the surface's cells
+    before its end, so it may clear the cell in front: a stray return that marked it (range
+    noise over a cell edge) is cleared again, instead of narrowing a door for good.
+    """
+    x, y = ex.copy(), ey.copy()
+    margins = np.full(len(ex), margin_cells, dtype=np.int64)
+    if len(ex) < 3:
+        return x, y, margins
+    tx, ty = ex[2:] - ex[:-2], ey[2:] - ey[:-2]
+    chord = np.hypot(tx, ty)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nx, ny = -ty / chord, tx / chord
+        bend = (ex[1:-1] - ex[:-2]) * nx + (ey[1:-1] - ey[:-2]) * ny
+        on = (hit[:-2] & hit[1:-1] & hit[2:] & (chord <= SURFACE_CHORD_M)
+              & (chord > 0) & (np.abs(bend) <= SURFACE_BEND_M))
+        bx, by = ex[1:-1] - sx, ey[1:-1] - sy
+        facing = (bx * nx + by * ny) / np.hypot(bx, by)  # cos of the beam to the normal
+    push = np.where(on, depth_m * np.sign(facing), 0.0)  # away from the sensor
+    x[1:-1] += np.where(on, push * nx, 0.0)
+    y[1:-1] += np.where(on, push * ny, 0.0)
+    margins[1:-1][on & (np.abs(facing) >= math.cos(FACE_ON_RAD))] = 0
+    return x, y, margins
 
 
 class LidarMapper:
@@ -118,6 +174,10 @@ class LidarMapper:
         angles = syaw + scan.angle_min + scan.angle_increment * np.nonzero(use)[0]
         ex = sx + length * np.cos(angles)
         ey = sy + length * np.sin(angles)
+        margins = None
+        if p.return_depth_m > 0:
+            ex, ey, margins = into_surfaces(ex, ey, sx, sy, hit[use], p.return_depth_m,
+                                            self.grid.model.hit_margin_cells)
         if self.prior is not None:
             returns = hit[use]
             ex[returns], ey[returns] = self.prior.snap(ex[returns], ey[returns],
@@ -125,7 +185,7 @@ class LidarMapper:
         self.changed_box = (min(ex.min(), sx), min(ey.min(), sy), max(ex.max(), sx),
                             max(ey.max(), sy))
         self.grid.ensure_contains(*self.changed_box, p.grid.growth_margin_m)
-        self.grid.integrate(sx, sy, ex, ey, hit[use])
+        self.grid.integrate(sx, sy, ex, ey, hit[use], margins)
         self.scans += 1
         return None
 

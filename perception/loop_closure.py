@@ -46,7 +46,7 @@ from optctl.core.geometry import compose_poses, relative_pose, travelled_m, wrap
 from optctl.core.robot import MountPose, RobotProfile
 from perception.lidar_mapper import LidarMapper, LidarMapperParams
 from perception.pose_graph import Constraint, optimize
-from perception.scan_localizer import SURVEY_MISS
+from perception.scan_localizer import survey_params
 from perception.scan_matcher import LikelihoodField, MatchResult, ScanMatcher, ScanMatcherParams
 
 
@@ -99,8 +99,8 @@ class LoopCloser:
         self.params = params or LoopClosureParams()
         self.matcher = ScanMatcher(matcher)
         reach = self.matcher.params.max_range_m
-        self.mapper_params = dataclasses.replace(
-            mapper_params, log_odds_miss=SURVEY_MISS, max_range_m=reach,
+        self.mapper_params = survey_params(
+            mapper_params, max_range_m=reach,
             grid=dataclasses.replace(mapper_params.grid, initial_size_m=2 * reach + 10.0))
         self.robot = dataclasses.replace(RobotProfile(), lidar_mount=MountPose())
         self.rejected: dict[str, int] = {}

@@ -67,7 +67,8 @@ def integrate_beams(logodds, mark, flags, extent, shift, stamp, sx, sy, ex, ey, 
     ``(sx, sy)`` is the sensor, ``ex, ey`` the beam ends; ``hit[i]`` marks a return (the
     end cell is occupied) as opposed to a no-return beam (free all the way, end included).
     ``mark`` holds the id of the last call that touched a cell; ``stamp`` is this call's.
-    A return's ray stops ``hit_margin`` cells short of its end cell (see LogOddsModel).
+    Return ``i``'s ray stops ``hit_margin[i]`` cells short of its end cell (see
+    LogOddsModel).
     ``extent`` grows to the box of the sensor and beam-end cells (every ray lies in it).
     Returns the number of cell updates.
     """
@@ -105,7 +106,7 @@ def integrate_beams(logodds, mark, flags, extent, shift, stamp, sx, sy, ex, ey, 
         step_r = 1 if r1 > r0 else -1
         steps = max(dc, dr)
         if hit[i]:
-            steps -= 1 + hit_margin  # the end cell got the hit
+            steps -= 1 + hit_margin[i]  # the end cell got the hit
         col = c0
         row = r0
         err = dc - dr

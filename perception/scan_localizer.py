@@ -80,12 +80,20 @@ RELOCALIZE_DISTINCT_M = 1.0
 RELOCALIZE_AMBIGUITY = 0.9
 
 
+def survey_params(params: LidarMapperParams, **changes) -> LidarMapperParams:
+    """``params`` as a survey maps (the localizer's, loop closure's, ``optctl map``'s):
+    survey log-odds (see the module's notes), and every return marked where it lies (no
+    ``return_depth_m``): a survey is matched against, and judged by, the returns as they
+    are."""
+    return dataclasses.replace(params, **{"log_odds_miss": SURVEY_MISS,
+                                          "return_depth_m": 0.0, **changes})
+
+
 def localization_mapper(params: LidarMapperParams, robot: RobotProfile,
                         center: tuple[float, float] = (0.0, 0.0)) -> LidarMapper:
-    """The localizer's own mapper: the LIDAR mapper's grid and beam model with survey
-    log-odds (see the module's notes)."""
-    return LidarMapper(dataclasses.replace(params, log_odds_miss=SURVEY_MISS), robot,
-                       center)
+    """The localizer's own mapper: the LIDAR mapper's grid and beam model as a survey
+    maps."""
+    return LidarMapper(survey_params(params), robot, center)
 
 
 def prior_localization_mapper(params: LidarMapperParams, robot: RobotProfile,

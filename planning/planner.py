@@ -45,6 +45,10 @@ WINDOW_BLOCK = 32
 #: of this, to where the lattice can take over
 AHEAD_M = 1.0
 AHEAD_STEP_M = 0.1
+#: nor there: it backs out the way it faces, up to this far in steps of this (m), to where
+#: a way forwards fits (braked facing a gap the map has just closed, it cannot turn)
+BACK_OUT_M = 1.0
+BACK_OUT_STEP_M = 0.25
 #: a waypoint this close (cells) to the free chord between its neighbours is dropped
 JOG_CELLS = 1.0
 #: a way kept off the C-space obstacles is taken over the tightest way only while it
@@ -104,6 +108,9 @@ class PlannerParams:
                                           "send the robot round the building; nearer, or "
                                           "an older path, at once (the profiler brakes for "
                                           "it meanwhile)")
+    reverse_speed_mps: float = param(0.3, lo=0.01, hi=20.0,
+                                     doc="fastest the robot backs out of a place where "
+                                         "its body cannot turn and no way forwards fits")
     give_up_s: float = param(30.0, lo=0.1, hi=86400.0,
                              doc="the goal (or the start) off the map or inside an "
                                  "obstacle this long with no new goal and no path found "
@@ -433,6 +440,8 @@ class GridPlanner:
                     break
                 found = self._lattice_plan(grid, w, sg.end_pose(leg), target, goal,
                                            (*prefix, leg), around)
+            if found is None:
+                found = self._back_out(grid, w, start, target, goal, prefix, moved, around)
             if found is not None:
                 return found
         found = self._around_tight_places(grid, w, ladder, start, start_xy, target, goal,
@@ -476,6 +485,31 @@ class GridPlanner:
         return PlanResult("partial", segs, f"{why}; partial path to {near:.2f} m from the "
                           f"goal then {len(walk) - 1} cells of boundary following", goal,
                           estimated_time_s(segs))
+
+    def _back_out(self, grid, w, start, target, goal: Goal, prefix, moved: float,
+                  around: np.ndarray) -> PlanResult | None:
+        """Backwards along the heading, ``BACK_OUT_STEP_M`` at a time while the body fits,
+        then the margins and the lattice from there: a way out of a place the body cannot
+        turn in (Nav2's back-up recovery, planned rather than tried blind)."""
+        res = grid.resolution_m
+        limits = replace(self.limits, max_speed=min(self.limits.max_speed,
+                                                    self.params.reverse_speed_mps))
+        back_m = 0.0
+        while back_m < BACK_OUT_M - 1e-9:
+            back_m += BACK_OUT_STEP_M
+            leg = (*prefix, sg.reverse_line(*start, back_m, limits))
+            if math.isfinite(self.first_blocked_m(grid, leg)):
+                return None
+            there = sg.end_pose(leg[-1])
+            there_xy = ((there[0] - grid.origin_x) / res, (there[1] - grid.origin_y) / res)
+            found = self._margin_ladder(grid, w, there, there_xy, target, goal, leg,
+                                        moved).found
+            if found is None:
+                found = self._lattice_plan(grid, w, there, target, goal, leg, around)
+            if found is not None:
+                return replace(found, detail=f"{found.detail}, after backing out "
+                                             f"{back_m:.2f} m")
+        return None
 
     def _lattice_window(self, grid: CSpaceGrid, w: np.ndarray, cells: np.ndarray
                         ) -> tuple[CSpaceGrid, np.ndarray]:

@@ -1,6 +1,9 @@
 """Path segment geometry (DESIGN.md §4) on :class:`optctl.messages.PathSegment`.
 
-LINE: ``ref`` is the start, ``init_tan_angle`` the heading. ARC: ``ref`` is the circle's
+LINE: ``ref`` is the start, ``init_tan_angle`` the heading. REVERSE_LINE: a line driven
+backwards, ``init_tan_angle`` the body's heading (it moves towards the opposite one), so a
+footprint check sees the body as it is; the way out of a place the body cannot turn in.
+ARC: ``ref`` is the circle's
 centre, radius 1/|curvature|, curvature > 0 turns left, ``init_tan_angle`` is the heading at
 the arc's start. SPIN_IN_PLACE: ``ref`` is the pivot, ``length`` the turn in radians, the
 sign of ``curvature`` its direction. Poses come straight from the distance along a segment
@@ -103,6 +106,32 @@ def arc(x: float, y: float, psi: float, curvature: float, length: float,
                     length, curvature, limits)
 
 
+def reverse_line(x: float, y: float, psi: float, length: float,
+                 limits: SegmentLimits) -> PathSegment:
+    """Backwards from (x, y), the body at heading ``psi`` all along (it moves towards
+    ``psi + pi``)."""
+    return _segment(SegType.REVERSE_LINE, x, y, psi, length, 0.0, limits)
+
+
+def is_straight(seg: PathSegment) -> bool:
+    """A line, forwards or backwards."""
+    return seg.seg_type in (SegType.LINE, SegType.REVERSE_LINE)
+
+
+_KINDS = {SegType.REVERSE_LINE: 1, SegType.SPIN_IN_PLACE: 2}
+
+
+def motion_kind(seg: PathSegment) -> int:
+    """What the wheels do on ``seg``: 0 drive forwards, 1 backwards, 2 spin. Between two
+    kinds the robot comes to rest."""
+    return _KINDS.get(seg.seg_type, 0)
+
+
+def travel_heading(seg: PathSegment, psi: float) -> float:
+    """The heading the robot moves along where its body is at heading ``psi`` on ``seg``."""
+    return psi + math.pi if seg.seg_type == SegType.REVERSE_LINE else psi
+
+
 def spin(x: float, y: float, psi: float, turn_rad: float, limits: SegmentLimits) -> PathSegment:
     """A turn in place of ``turn_rad`` (signed, > 0 counter-clockwise) from heading ``psi``."""
     return _segment(SegType.SPIN_IN_PLACE, x, y, psi, abs(turn_rad),
@@ -119,8 +148,9 @@ def _clamp(seg: PathSegment, s):
 def _pose_scalar(seg: PathSegment, s: float) -> tuple[float, float, float]:
     s = min(max(s, 0.0), seg.length)
     psi0 = seg.init_tan_angle
-    if seg.seg_type == SegType.LINE:
-        return seg.ref_x + s * math.cos(psi0), seg.ref_y + s * math.sin(psi0), psi0
+    if is_straight(seg):
+        along = travel_heading(seg, seg.init_tan_angle)
+        return seg.ref_x + s * math.cos(along), seg.ref_y + s * math.sin(along), psi0
     if seg.seg_type == SegType.ARC:
         k = seg.curvature
         psi = psi0 + k * s
@@ -136,8 +166,9 @@ def pose_at(seg: PathSegment, s):
         return _pose_scalar(seg, float(s))
     s = _clamp(seg, s)
     psi0 = seg.init_tan_angle
-    if seg.seg_type == SegType.LINE:
-        c, si = math.cos(psi0), math.sin(psi0)
+    if is_straight(seg):
+        along = travel_heading(seg, seg.init_tan_angle)
+        c, si = math.cos(along), math.sin(along)
         return seg.ref_x + s * c, seg.ref_y + s * si, np.full_like(s, wrap_angle(psi0))
     if seg.seg_type == SegType.ARC:
         k = seg.curvature
@@ -216,7 +247,7 @@ def _check_segment(i: int, seg: PathSegment) -> None:
         raise InvalidSegmentError(i, "geometry is not finite")
     if seg.length < 0:
         raise InvalidSegmentError(i, f"length {seg.length} < 0")
-    if seg.seg_type != SegType.LINE and seg.curvature == 0:
+    if not is_straight(seg) and seg.curvature == 0:
         raise InvalidSegmentError(i, f"{SegType(seg.seg_type).name} needs a non-zero curvature")
     limits = (seg.max_speed, seg.max_spin, seg.max_accel, seg.max_decel)
     if not (math.isfinite(sum(limits)) and min(limits) > 0):
@@ -281,8 +312,9 @@ def from_path_list(message: PathList) -> tuple[PathSegment, ...]:
 
 def _candidates(seg: PathSegment, x: float, y: float, psi: float) -> np.ndarray:
     """Distances along ``seg`` where the nearest point may lie (ends and the projection)."""
-    if seg.seg_type == SegType.LINE:
-        c, si = math.cos(seg.init_tan_angle), math.sin(seg.init_tan_angle)
+    if is_straight(seg):
+        along = travel_heading(seg, seg.init_tan_angle)
+        c, si = math.cos(along), math.sin(along)
         proj = (x - seg.ref_x) * c + (y - seg.ref_y) * si
     elif seg.seg_type == SegType.ARC:
         k = seg.curvature
@@ -341,7 +373,7 @@ def remainder(segments: Sequence[PathSegment], index: int, s: float) -> tuple[Pa
     if seg.length - s <= 0:
         return rest
     x, y, psi = _pose_scalar(seg, s)
-    if seg.seg_type == SegType.LINE:
+    if is_straight(seg):
         first = PathSegment(seg.seg_type, x, y, seg.init_tan_angle, seg.length - s, 0.0,
                             seg.max_speed, seg.max_spin, seg.max_accel, seg.max_decel)
     else:  # arcs keep their centre, spins their pivot; only the start heading moves

@@ -67,9 +67,10 @@ class MsgSpec:
 _ALONG = "metres along lines and arcs, radians on spins"
 SPECS: tuple[MsgSpec, ...] = (
     MsgSpec(m.PathSegment, points={"ref_point": ("ref_x", "ref_y")}, notes={
-        "ref_point": "LINE: start point; ARC: circle centre; SPIN_IN_PLACE: pivot (map "
-                     "frame, metres)",
-        "init_tan_angle": "heading at the segment's start, rad, counter-clockwise from +x",
+        "ref_point": "LINE, REVERSE_LINE: start point; ARC: circle centre; SPIN_IN_PLACE: "
+                     "pivot (map frame, metres)",
+        "init_tan_angle": "heading at the segment's start, rad, counter-clockwise from +x "
+                          "(REVERSE_LINE: the body's, which moves the opposite way)",
         "length": _ALONG,
         "curvature": "1/radius on arcs (> 0 turns left), 0 on lines, +1/-1 direction on "
                      "spins"}),

@@ -126,8 +126,10 @@ class FoxgloveView:
                     size=fm.Vector3(x=0.2, y=0.2, z=0.2), color=fm.Color(r=1, g=0.3, b=0.3,
                                                                          a=1)))
                 continue
-            color = (fm.Color(r=0.1, g=0.9, b=0.1, a=1) if int(seg.seg_type) == 1
-                     else fm.Color(r=0.9, g=0.8, b=0.1, a=1))
+            # lines green, arcs yellow, reverse lines (backing out) purple
+            red, green, blue = {1: (0.1, 0.9, 0.1), 4: (0.6, 0.2, 0.9)}.get(
+                int(seg.seg_type), (0.9, 0.8, 0.1))
+            color = fm.Color(r=red, g=green, b=blue, a=1)
             lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip,
                                           thickness=0.05, color=color,
                                           points=[fm.Point3(x=float(x), y=float(y), z=0.0)

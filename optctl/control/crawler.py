@@ -87,10 +87,9 @@ class Crawler:
                 self.done = True
                 return
             nxt = segs[self.seg_index + 1]
-            spin_change = (seg.seg_type == SegType.SPIN_IN_PLACE) != (
-                nxt.seg_type == SegType.SPIN_IN_PLACE)
+            rest = geometry.motion_kind(seg) != geometry.motion_kind(nxt)  # spin, reverse
             self.seg_index += 1
-            self.lseg = 0.0 if spin_change else max(over, 0.0)
+            self.lseg = 0.0 if rest else max(over, 0.0)
 
     def pose(self) -> tuple[float, float, float]:
         seg = self.segments[self.seg_index]

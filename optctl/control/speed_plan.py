@@ -30,6 +30,7 @@ import toppra.constraint
 
 from optctl.core.messages import PathSegment, SegType
 from optctl.core.robot import Limits
+from planning.segments import motion_kind
 
 #: names of the limit that caps a segment's speed, as reported by ``optctl profile``
 SPEED, SPIN, LATERAL, WHEEL = "speed", "spin", "lateral_accel", "wheel_speed"
@@ -261,14 +262,16 @@ class Plan:
 
 
 def motion_bounds(segments: Sequence[PathSegment]) -> list[tuple[int, int]]:
-    """(first, last) segment indices of each motion: runs of lines/arcs, single spins."""
+    """(first, last) segment indices of each motion: runs of lines/arcs driven one way
+    (forwards, or backwards on reverse lines), single spins."""
     out = []
     start = None
     for i, seg in enumerate(segments):
+        if start is not None and (seg.seg_type == SegType.SPIN_IN_PLACE
+                                  or motion_kind(seg) != motion_kind(segments[start])):
+            out.append((start, i - 1))
+            start = None
         if seg.seg_type == SegType.SPIN_IN_PLACE:
-            if start is not None:
-                out.append((start, i - 1))
-                start = None
             out.append((i, i))
         elif start is None:
             start = i

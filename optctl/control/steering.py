@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -33,6 +33,7 @@ from optctl.control.control_laws import (
 from optctl.control.mpc import MpcController, MpcWeights
 from optctl.control.speed_plan import extrapolated_speed
 from optctl.core.config import param
+from optctl.core.geometry import wrap_angle
 from optctl.core.messages import (
     CrawlerState,
     PathList,
@@ -100,6 +101,7 @@ class PathReference:
         self.starts = np.concatenate([[0.0], np.cumsum(lengths)])
         self.kappa = np.array([s.curvature for s in self.segments])
         self.is_spin = np.array([s.seg_type == SegType.SPIN_IN_PLACE for s in self.segments])
+        self.kind = np.array([geometry.motion_kind(s) for s in self.segments])
         self._times: dict[tuple[int, float], np.ndarray] = {}  # dt·k over a horizon
 
     def build(self, state: CrawlerState, speed: float, accel: float, horizon: int,
@@ -121,8 +123,8 @@ class PathReference:
         s = self.starts[i] + state.lseg_des + travelled
         j = np.searchsorted(self.starts, s, side="right") - 1
         j = np.maximum(np.minimum(j, len(self.segments) - 1, out=j), i, out=j)
-        # a different kind of segment ahead (spin <-> travel) means rest there
-        changed = self.is_spin[j] != on_spin
+        # a different kind of segment ahead (spin, forwards, backwards) means rest there
+        changed = self.kind[j] != self.kind[i]
         if on_spin:
             speeds = np.zeros(horizon)
             spins = np.where(changed, 0.0, np.sign(self.kappa[i]) * v)
@@ -136,8 +138,9 @@ class PathReference:
                          carrot)
 
     def _carrot(self, index: int, lseg: float, distance: float) -> tuple[float, float]:
-        """The path point ``distance`` ahead, without crossing a spin; past the end of the
-        run it goes on along the final heading, so the carrot never collapses onto us."""
+        """The path point ``distance`` ahead, without crossing a rest (a spin, a change of
+        direction); past the end of the run it goes on the way the robot was moving, so the
+        carrot never collapses onto us."""
         segs = self.segments
         left = distance
         s = lseg
@@ -147,9 +150,11 @@ class PathReference:
                 x, y, _ = geometry.pose_at(seg, s + left)
                 return float(x), float(y)
             left -= seg.length - s
-            if index + 1 >= len(segs) or segs[index + 1].seg_type == SegType.SPIN_IN_PLACE:
+            if index + 1 >= len(segs) or (geometry.motion_kind(segs[index + 1])
+                                          != geometry.motion_kind(seg)):
                 x, y, psi = geometry.end_pose(seg)
-                return x + left * math.cos(psi), y + left * math.sin(psi)
+                along = geometry.travel_heading(seg, psi)
+                return x + left * math.cos(along), y + left * math.sin(along)
             index += 1
             s = 0.0
 
@@ -250,15 +255,31 @@ class Steering(Node):
             ref = self.reference.build(state, v, a, self.params.horizon_steps,
                                        self.params.horizon_dt_s, self.params.lookahead_m,
                                        preview)
-            p = self.pose
-            command = self.controller.command(Pose(p.x, p.y, p.psi, p.speed, p.spin), ref,
-                                              self.last)
+            command = self._command(state, ref)
         self.last = (command.speed, command.spin)
         self.last_command = command
         self.cmd_out.publish(VelocityCommand(now, command.speed, command.spin))
         self._steps += 1
         if self._steps % self.params.status_every == 0:
             self._publish_status(now)
+
+    def _command(self, state: CrawlerState, ref: Reference) -> Command:
+        """The controller's command; on a reverse line the robot turned about (its heading
+        and speed the opposite way), so the controller follows a line driven forwards
+        (the same error dynamics) and its speed is then driven backwards, at most the
+        segment's."""
+        p = self.pose
+        if state.seg_type != SegType.REVERSE_LINE:
+            return self.controller.command(Pose(p.x, p.y, p.psi, p.speed, p.spin), ref,
+                                           self.last)
+        turned = replace(ref, psi=wrap_angle(ref.psi + math.pi))
+        command = self.controller.command(
+            Pose(p.x, p.y, wrap_angle(p.psi + math.pi), -p.speed, p.spin), turned,
+            (-self.last[0], self.last[1]))
+        # the segment's speed is a hard cap backwards (what the robot cannot see well):
+        # catching up a following error must not take it faster
+        cap = self.reference.segments[state.seg_index].max_speed
+        return replace(command, speed=-min(command.speed, cap))
 
     def _new_path(self, message: PathList) -> None:
         segments, reason, _ = geometry.accept(message)

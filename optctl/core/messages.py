@@ -315,6 +315,7 @@ class SegType(IntEnum):
     LINE = 1
     ARC = 2
     SPIN_IN_PLACE = 3
+    REVERSE_LINE = 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -323,8 +324,10 @@ class PathSegment:
 
     LINE: ``ref`` is the start, ``init_tan_angle`` the heading, ``length`` metres.
     ARC: ``ref`` is the centre, radius 1/|curvature|, curvature > 0 turns left, ``length``
-    metres along the arc. SPIN_IN_PLACE: ``ref`` is the pivot, ``length`` the turn in radians,
-    sign of ``curvature`` the direction. Limits are this segment's own.
+    metres along the arc. REVERSE_LINE: a line driven backwards, ``init_tan_angle`` the
+    body's heading (it moves towards the opposite one). SPIN_IN_PLACE: ``ref`` is the
+    pivot, ``length`` the turn in radians, sign of ``curvature`` the direction. Limits are
+    this segment's own.
     """
 
     seg_type: SegType

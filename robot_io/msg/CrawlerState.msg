@@ -11,6 +11,7 @@ float64 rho_des
 uint8 LINE=1
 uint8 ARC=2
 uint8 SPIN_IN_PLACE=3
+uint8 REVERSE_LINE=4
 uint8 seg_type
 float64 speed_des
 bool done

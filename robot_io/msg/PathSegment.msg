@@ -2,10 +2,13 @@
 uint8 LINE=1
 uint8 ARC=2
 uint8 SPIN_IN_PLACE=3
+uint8 REVERSE_LINE=4
 uint8 seg_type
-# LINE: start point; ARC: circle centre; SPIN_IN_PLACE: pivot (map frame, metres)
+# LINE, REVERSE_LINE: start point; ARC: circle centre; SPIN_IN_PLACE: pivot (map frame,
+# metres)
 geometry_msgs/Point ref_point
-# heading at the segment's start, rad, counter-clockwise from +x
+# heading at the segment's start, rad, counter-clockwise from +x (REVERSE_LINE: the
+# body's, which moves the opposite way)
 float64 init_tan_angle
 # metres along lines and arcs, radians on spins
 float64 length

@@ -115,3 +115,17 @@ def test_speed_to_rest_is_the_resting_plan_to_the_bit():
             s = rng.uniform(-0.1, a.length + 0.1, 200)
             assert np.array_equal(a.speed_at(s), b.speed_at(s, to_rest=True))
             assert np.array_equal(a.speed_at(s), a.speed_at(s, to_rest=True))
+
+
+def test_a_change_of_direction_is_a_rest():
+    """Backing out 1 m then driving on 3 m along the same line takes the two trapezoids
+    it is, not one motion through the turn-about (the wheels cannot reverse at speed)."""
+    lim = sg.SegmentLimits.from_profile(RobotProfile())
+    back = sg.reverse_line(0.0, 0.0, 0.0, 1.0, lim)
+    ahead = sg.line(-1.0, 0.0, 0.0, 3.0, lim)
+    p = plan((back, ahead), LIMITS)
+    assert len(p.motions) == 2
+    a, d = LIMITS.max_accel_mps2, LIMITS.max_decel_mps2
+    assert p.time_s() == pytest.approx(trapezoid_time(1.0, LIMITS.max_speed_mps, a, d)
+                                       + trapezoid_time(3.0, LIMITS.max_speed_mps, a, d),
+                                       rel=1e-9)

@@ -139,3 +139,34 @@ def test_obstacle_on_path_stops_without_contact_and_resumes():
     for seed in range(3):
         trial = obstacle_trial(seed, config=config)
         assert trial.stopped_before and not trial.contact and trial.resumed
+
+
+def test_a_reverse_line_is_driven_backwards_on_the_line_then_the_robot_turns_and_drives_on():
+    """Backing out of a place the body cannot turn in: the wheels run backwards at no more
+    than the segment's speed, the body stays on the line facing the way it faced, and the
+    robot comes to rest before it spins and drives forwards again."""
+    config = Config(steering=replace(SteeringParams(), time_budget_ms=1000.0))
+    limits = sg.SegmentLimits.from_profile(ROBOT)
+    back = sg.reverse_line(0.0, 0.0, 0.3, 1.2, replace(limits, max_speed=0.3))
+    x, y, psi = sg.end_pose(back)
+    turn = sg.spin(x, y, psi, math.pi / 2, limits)
+    ahead = sg.line(x, y, psi + math.pi / 2, 1.5, limits)
+    loop = ClosedLoop((back, turn, ahead), "mpc", 0, config)
+    backwards, forwards = [], []
+    while loop.now < 0.1 or (loop.now < 30.0 and not loop.crawler.core.done):
+        loop.tick()
+        speed = loop.commands[-1][0] if loop.commands else 0.0
+        s = loop.model.state
+        if loop.crawler.core.seg_index == 0:
+            backwards.append((speed, abs(-math.sin(0.3) * s.x + math.cos(0.3) * s.y),
+                              abs(math.remainder(s.psi - 0.3, 2 * math.pi))))
+        elif loop.crawler.core.seg_index == 2:
+            forwards.append(speed)
+    result = loop.run(max_time_s=loop.now + 10.0)
+    speed, lateral, heading = np.array(backwards).T
+    assert speed.min() >= -0.3 * 1.01 and speed.min() < -0.25  # backwards, at its speed
+    assert speed.max() <= 0.05  # never forwards along a line it is to back along
+    assert lateral.max() <= 0.03 and heading.max() <= 0.05
+    assert min(forwards) >= -0.05 and max(forwards) > 0.3
+    assert result.final_position_m <= 0.03
+    assert sum(result.fallbacks.values()) == 0

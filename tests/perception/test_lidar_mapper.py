@@ -348,10 +348,37 @@ def test_the_grid_starts_around_the_robot_and_grows_to_hold_the_goal_within_its_
     assert node.grid.origin_x + node.grid.shape[1] * grid.resolution_m < 800.0
 
 
+def _ring_shares(mapper, seed: int = 5) -> tuple[float, float]:
+    """40 noisy 360-degree scans (1 cm range noise) inside the square room |x|, |y| <= 4,
+    whose walls lie on cell edges: the share of the floor's outermost cells the mapper
+    marks occupied, and of the walls' innermost."""
+    rng = np.random.default_rng(seed)
+    res = mapper.grid.resolution_m
+    for k in range(40):
+        pose = (rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-3, 3))
+        scan = box_scan(*pose, beams=360, fov=2 * math.pi - 2 * math.pi / 360)
+        noisy = np.asarray(scan.ranges) + rng.normal(0.0, 0.01, 360)
+        mapper.integrate(dataclasses.replace(scan, ranges=noisy, stamp=0.1 * k), pose)
+    grid = mapper.grid
+    rows, cols = grid.shape
+    xs = grid.origin_x + (np.arange(cols) + 0.5) * res
+    ys = grid.origin_y + (np.arange(rows) + 0.5) * res
+    ring = np.maximum(np.abs(xs)[None, :], np.abs(ys)[:, None])
+    occupied = grid.occupied()
+    front = (ring > 4.0 - res) & (ring < 4.0)  # the floor's outermost cells
+    wall = (ring > 4.0) & (ring < 4.0 + res)  # the walls' innermost
+    wall &= (np.abs(xs)[None, :] < 3.9) | (np.abs(ys)[:, None] < 3.9)  # not corners
+    return occupied[front].mean(), occupied[wall].mean()
+
+
+ROOM = LidarMapperParams(grid=GridParams(initial_size_m=12.0))
+
+
 def test_returns_just_short_of_a_prior_wall_mark_the_wall_not_the_floor_before_it():
-    """Walls on cell edges seen with 1 cm range noise: alone, the mapper marks the cells in
-    front of them about as often as the walls (the room shrinks a cell each side, a door
-    narrows by two); with the prior map's walls, those returns are the walls."""
+    """Walls on cell edges seen with 1 cm range noise, every return marked where it lies:
+    alone, the mapper marks the cells in front of them as often as the walls (the room
+    shrinks a cell each side, a door narrows by two); with the prior map's walls, those
+    returns are the walls."""
     from perception.static_map import WallMask
     from robot_io.formats.map_server import MapImage
 
@@ -361,28 +388,48 @@ def test_returns_just_short_of_a_prior_wall_mark_the_wall_not_the_floor_before_i
     inside = (np.abs(centres) < 4.0)
     cells = np.where(inside[:, None] & inside[None, :], 0, 100).astype(np.int8)
     prior = WallMask.of(MapImage(cells, res, -6.0, -6.0))
-    rng = np.random.default_rng(5)
-
-    def ring_shares(mapper):
-        for k in range(40):
-            pose = (rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-3, 3))
-            scan = box_scan(*pose, beams=360, fov=2 * math.pi - 2 * math.pi / 360)
-            noisy = np.asarray(scan.ranges) + rng.normal(0.0, 0.01, 360)
-            mapper.integrate(dataclasses.replace(scan, ranges=noisy, stamp=0.1 * k), pose)
-        grid = mapper.grid
-        rows, cols = grid.shape
-        xs = grid.origin_x + (np.arange(cols) + 0.5) * res
-        ys = grid.origin_y + (np.arange(rows) + 0.5) * res
-        ring = np.maximum(np.abs(xs)[None, :], np.abs(ys)[:, None])
-        occupied = grid.occupied()
-        front = (ring > 4.0 - res) & (ring < 4.0)  # the floor's outermost cells
-        wall = (ring > 4.0) & (ring < 4.0 + res)  # the walls' innermost
-        wall &= (np.abs(xs)[None, :] < 3.9) | (np.abs(ys)[:, None] < 3.9)  # not corners
-        return occupied[front].mean(), occupied[wall].mean()
-
-    params = LidarMapperParams(grid=GridParams(initial_size_m=12.0))
-    alone_front, alone_wall = ring_shares(LidarMapper(params, ROBOT))
-    snapped_front, snapped_wall = ring_shares(LidarMapper(params, ROBOT, prior=prior))
-    assert alone_front > 0.3  # what the prior map's walls are for
+    as_they_lie = dataclasses.replace(ROOM, return_depth_m=0.0)
+    alone_front, _ = _ring_shares(LidarMapper(as_they_lie, ROBOT))
+    snapped_front, snapped_wall = _ring_shares(LidarMapper(as_they_lie, ROBOT, prior=prior))
+    assert alone_front > 0.9  # what the prior map's walls are for
     assert snapped_front < 0.05
     assert snapped_wall > 0.95
+
+
+def test_walls_are_drawn_where_they_are_not_a_cell_in_front():
+    """Without a prior map: returns pushed 2 cm into the surface their neighbours show,
+    and face-on rays clearing up to it, leave the floor's outermost cells free (a stray
+    return there is cleared by the next beams) and mark the walls."""
+    front, wall = _ring_shares(LidarMapper(ROOM, ROBOT))
+    assert front < 0.05
+    assert wall > 0.95
+
+
+def test_returns_go_into_a_post_and_its_silhouette_stays_put():
+    """A 0.15 m post: every return that moves goes into the post, none sideways past its
+    edge (where a grazing beam's return pushed along the beam would grow it into the gap
+    beside it), the two at its silhouette (a neighbour sees past it) stay put, and only
+    rays that meet it face-on lose their hit margin."""
+    from perception.lidar_mapper import into_surfaces
+
+    cx, cy, radius = 0.013, 0.027, 0.15
+    a = np.linspace(-0.3, 0.3, 121)  # from (1.5, 0) towards the post
+    c, s = np.cos(math.pi + a), np.sin(math.pi + a)
+    px, py = 1.5 - cx, -cy
+    b = c * px + s * py
+    disc = b * b - (px * px + py * py - radius ** 2)
+    hit = disc >= 0
+    r = np.where(hit, -b - np.sqrt(np.maximum(disc, 0.0)), 3.0)
+    ex, ey = 1.5 + r * c, r * s
+    x, y, margins = into_surfaces(ex, ey, 1.5, 0.0, hit, 0.02, 2)
+    moved = np.hypot(x - ex, y - ey) > 1e-12
+    inside = np.hypot(x - cx, y - cy)
+    assert moved.sum() >= hit.sum() - 2
+    np.testing.assert_allclose(inside[moved], radius - 0.02, atol=2e-3)
+    edges = np.flatnonzero(hit)[[0, -1]]
+    assert not moved[edges].any() and (margins[edges] == 2).all()
+    incidence = np.arccos(np.clip(np.abs(
+        ((ex - cx) * c + (ey - cy) * s) / radius), 0.0, 1.0))  # beam to the post's normal
+    face_on = moved & (incidence <= math.radians(29.0))
+    assert (margins[face_on] == 0).all()
+    assert (margins[moved & (incidence >= math.radians(31.0))] == 2).all()

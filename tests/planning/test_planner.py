@@ -615,26 +615,32 @@ def test_a_tight_gap_is_taken_rather_than_a_tour_that_keeps_a_margin():
     assert sg.path_length_m(result.segments) < 1.1 * 6.0
 
 
-def _two_channels():
-    """A 2 m wall between the start and the goal, pierced by two 0.7 m channels: a short
-    one with two square bends the small robot's padded 0.6 x 0.5 m body cannot turn in,
-    and a straight one 8 m away. The centre fits through both, no margin fits either."""
+def _small_robot(occupied: np.ndarray):
+    """The small indoor robot's C-space of ``occupied``, its planner, and its padded body
+    (0.6 x 0.5 m)."""
     from optctl.app.registry import footprint_policy, load_config
     from perception.inflation import inflate
     from perception.mapper_base import cost_model
 
     config = load_config(Path(__file__).resolve().parents[2] / "configs" / "indoor_small.yaml")
-    occupied = room(240)[:160]  # 12 x 8 m
-    occupied[-2:, :] = True
-    occupied[60:100, :] = True  # the wall, y 3..5 m
-    occupied[60:90, 40:54] = occupied[76:90, 40:78] = occupied[76:100, 64:78] = False
-    occupied[60:100, 210:224] = False  # the straight channel, x 10.5..11.2 m
     cells = inflate(occupied, np.ones_like(occupied), cost_model(config.lidar_mapper.grid,
                                                                  config.robot))
     planner = GridPlanner(config.planner, config.robot, policy=footprint_policy(config))
     corners = np.array(config.robot.footprint)
     body = corners + np.sign(corners) * config.robot.footprint_padding_m
-    return occupied, cells, planner, body
+    return cells, planner, body
+
+
+def _two_channels():
+    """A 2 m wall between the start and the goal, pierced by two 0.7 m channels: a short
+    one with two square bends the small robot's padded 0.6 x 0.5 m body cannot turn in,
+    and a straight one 8 m away. The centre fits through both, no margin fits either."""
+    occupied = room(240)[:160]  # 12 x 8 m
+    occupied[-2:, :] = True
+    occupied[60:100, :] = True  # the wall, y 3..5 m
+    occupied[60:90, 40:54] = occupied[76:90, 40:78] = occupied[76:100, 64:78] = False
+    occupied[60:100, 210:224] = False  # the straight channel, x 10.5..11.2 m
+    return (occupied, *_small_robot(occupied))
 
 
 def test_a_gap_the_body_cannot_turn_in_is_passed_by_another_way_round():
@@ -666,3 +672,26 @@ def test_no_tour_through_unseen_space_round_a_gap_seen_too_tight():
     assert result.state == "partial", result.detail
     poses, _ = sg.sample_path(result.segments, 0.05)
     assert poses[:, 0].max() < 9.0
+
+
+def test_a_robot_facing_a_dead_end_it_cannot_turn_in_backs_out_first():
+    """Braked in a 0.65 m dead end (a gap the map has just closed), the small robot can
+    neither spin (its padded body needs 0.78 m) nor drive on: it backs out along its
+    heading to where it can turn, and only then drives to the goal; before, the planner
+    said partial and the robot stood there until the run gave the goal up."""
+    occupied = room(120)[:80]  # 6 x 4 m
+    occupied[-2:, :] = True
+    occupied[40:, :] = True
+    occupied[40:70, 50:63] = False  # the dead end: x 2.5..3.15 m, y 2.0..3.5 m
+    cells, planner, body = _small_robot(occupied)
+    grid = CSpaceGrid(0.0, RES, 0.0, 0.0, cells)
+    result = planner.plan(grid, (2.8, 2.6, math.pi / 2), [Goal(4.5, 1.0)])
+    assert result.state == "ok", result.detail
+    back = result.segments[0]
+    assert back.seg_type == SegType.REVERSE_LINE and back.init_tan_angle == pytest.approx(
+        math.pi / 2)
+    assert sg.end_pose(back)[1] <= 2.0  # out of the dead end before it turns
+    assert swept_contacts(occupied, result.segments, body) == 0
+    assert all(seg.seg_type != SegType.REVERSE_LINE for seg in result.segments[1:])
+    end = sg.end_pose(result.segments[-1])
+    assert math.hypot(end[0] - 4.5, end[1] - 1.0) <= 0.05

@@ -181,3 +181,20 @@ def test_truncate_keeps_prefix():
 
 def _fields(seg: PathSegment) -> dict:
     return {name: getattr(seg, name) for name in PathSegment.__slots__}
+
+
+def test_a_reverse_line_moves_against_the_heading_it_keeps():
+    back = sg.reverse_line(1.0, 2.0, math.pi / 2, 1.5, LIM)  # facing +y, backing to -y
+    x, y, psi = sg.pose_at(back, np.array([0.0, 0.5, 1.5]))
+    np.testing.assert_allclose(x, 1.0, atol=1e-12)
+    np.testing.assert_allclose(y, [2.0, 1.5, 0.5], atol=1e-12)
+    np.testing.assert_allclose(psi, math.pi / 2)
+    assert sg.end_pose(back) == pytest.approx((1.0, 0.5, math.pi / 2))
+    # what follows starts at the body's pose: a spin from the heading it kept
+    path = sg.validate((back, sg.spin(1.0, 0.5, math.pi / 2, -math.pi / 2, LIM)))
+    assert sg.nearest_location(path, 1.02, 1.1, math.pi / 2) == (0, pytest.approx(0.9))
+    rest = sg.remainder(path, 0, 0.5)
+    assert rest[0].seg_type == SegType.REVERSE_LINE and sg.start_pose(rest[0]) == \
+        pytest.approx((1.0, 1.5, math.pi / 2)) and rest[0].length == pytest.approx(1.0)
+    assert sg.path_length_m(path) == pytest.approx(1.5)
+    assert [sg.motion_kind(s) for s in path] == [1, 2]

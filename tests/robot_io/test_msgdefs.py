@@ -32,7 +32,7 @@ def test_drift_is_detected_and_write_repairs_it(tmp_path):
 def test_layout_follows_the_type_hints():
     text = msgdefs.msg_text(m.CrawlerState)
     assert "std_msgs/Header header\nuint32 path_id\nuint32 seg_index\n" in text
-    assert "uint8 SPIN_IN_PLACE=3\nuint8 seg_type\n" in text  # an IntEnum, with constants
+    assert "uint8 REVERSE_LINE=4\nuint8 seg_type\n" in text  # an IntEnum, with constants
     goal = msgdefs.msg_text(m.Goal)
     assert "float64 psi\nbool has_heading\nfloat64 tolerance_m\n" in goal  # X | None
     assert "geometry_msgs/Point ref_point" in msgdefs.msg_text(m.PathSegment)

@@ -43,7 +43,7 @@ from optctl.core.robot import MountPose, RobotProfile
 from perception.grid import GridParams
 from perception.lidar_mapper import LidarMapper, LidarMapperParams
 from perception.loop_closure import LoopCloser, LoopClosureParams
-from perception.scan_localizer import SURVEY_MISS, ScanLocalizer
+from perception.scan_localizer import SURVEY_MISS, ScanLocalizer, survey_params
 from perception.scan_matcher import ScanMatcherParams
 from robot_io.drivers import laser_log_format
 from robot_io.formats import urg
@@ -146,10 +146,10 @@ def survey_mapper(scans: list, resolution_m: float,
     lo, hi = poses[:, :2].min(axis=0), poses[:, :2].max(axis=0)
     # sized to the trajectory plus 10 m: the grid rarely has to grow while timed; every
     # return of the log is used (and judged), however far
-    params = LidarMapperParams(grid=GridParams(resolution_m=resolution_m,
-                                               initial_size_m=float((hi - lo).max()) + 20.0),
-                               log_odds_miss=log_odds_miss,
-                               max_range_m=max(float(s.range_max) for s, _ in scans))
+    params = survey_params(LidarMapperParams(), log_odds_miss=log_odds_miss,
+                           grid=GridParams(resolution_m=resolution_m,
+                                           initial_size_m=float((hi - lo).max()) + 20.0),
+                           max_range_m=max(float(s.range_max) for s, _ in scans))
     robot = dataclasses.replace(RobotProfile(), lidar_mount=MountPose())
     return LidarMapper(params, robot, center=tuple((lo + hi) / 2))
 

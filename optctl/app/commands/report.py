@@ -101,9 +101,10 @@ def draw(data: dict, profile, out: Path) -> None:
                 drawn.add("spin")
                 continue
             pts = sample(seg, 0.05)
-            name = "line" if kind == SegType.LINE else "arc"
-            ax.plot(pts[:, 0], pts[:, 1], "-", lw=1.5,
-                    color="tab:green" if kind == SegType.LINE else "tab:orange",
+            name, color, style = {SegType.LINE: ("line", "tab:green", "-"),
+                                  SegType.REVERSE_LINE: ("reverse line", "tab:purple", "--"),
+                                  }.get(kind, ("arc", "tab:orange", "-"))
+            ax.plot(pts[:, 0], pts[:, 1], style, lw=1.5, color=color,
                     label=None if name in drawn else f"planned {name}s")
             drawn.add(name)
     track = data["truth"] or data["pose"]
