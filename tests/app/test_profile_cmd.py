@@ -41,3 +41,14 @@ def test_profile_reads_the_last_path_list_of_a_bag(tmp_path, capsys):
     assert figures["segments"] == 1
     # 6 m at 0.5 m/s² up to 1 m/s: 2 s + 2 s ramps and 4 m of cruise
     assert abs(figures["time_s"] - 8.0) < 1e-9
+
+
+def test_profile_takes_a_reverse_line_as_its_own_motion(tmp_path, capsys):
+    path = tmp_path / "back.yaml"
+    path.write_text("segments:\n  - {type: reverse, length: 1.0, max_speed: 0.3}\n"
+                    "  - {type: line, length: 1.0, max_speed: 0.3}\n")
+    assert main(["profile", str(path), "--json"]) == 0
+    out = capsys.readouterr().out
+    figures = json.loads(out.strip().splitlines()[-1])
+    assert "  1 (m, segments 1..1)" in out  # a rest between backing out and driving on
+    assert abs(figures["toppra_time_s"] / figures["time_s"] - 1) < 5e-3

@@ -33,6 +33,7 @@ A segment list is a YAML file (lengths in metres, angles in radians):
       - {type: line, length: 3.0}              # max_accel, max_decel (else the robot's)
       - {type: arc, radius: 1.5, angle: 1.57}  # angle > 0 turns left (radians)
       - {type: spin, angle: -1.57}             # > 0 counter-clockwise
+      - {type: reverse, length: 0.5}           # backwards, the heading kept
 """
 
 
@@ -79,13 +80,16 @@ def _from_yaml(path: Path, robot):
     out = []
     for i, item in enumerate(doc["segments"]):
         where = f"segment {i}"
-        if not isinstance(item, dict) or item.get("type") not in ("line", "arc", "spin"):
-            raise FormatError(f"{where}: needs type line, arc or spin", str(path))
+        if not isinstance(item, dict) or item.get("type") not in ("line", "arc", "spin",
+                                                                  "reverse"):
+            raise FormatError(f"{where}: needs type line, arc, spin or reverse", str(path))
         try:
             lim = sg.SegmentLimits(*(float(item.get(k, getattr(base, k))) for k in LIMIT_KEYS))
             kind = item["type"]
             if kind == "line":
                 seg = sg.line(x, y, psi, float(item["length"]), lim)
+            elif kind == "reverse":
+                seg = sg.reverse_line(x, y, psi, float(item["length"]), lim)
             elif kind == "arc":
                 radius, angle = float(item["radius"]), float(item["angle"])
                 if radius <= 0:
