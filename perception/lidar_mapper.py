@@ -174,18 +174,18 @@ class LidarMapper:
         angles = syaw + scan.angle_min + scan.angle_increment * np.nonzero(use)[0]
         ex = sx + length * np.cos(angles)
         ey = sy + length * np.sin(angles)
+        returns = hit[use]
         margins = None
         if p.return_depth_m > 0:
-            ex, ey, margins = into_surfaces(ex, ey, sx, sy, hit[use], p.return_depth_m,
+            ex, ey, margins = into_surfaces(ex, ey, sx, sy, returns, p.return_depth_m,
                                             self.grid.model.hit_margin_cells)
         if self.prior is not None:
-            returns = hit[use]
             ex[returns], ey[returns] = self.prior.snap(ex[returns], ey[returns],
                                                        p.prior_snap_m)
         self.changed_box = (min(ex.min(), sx), min(ey.min(), sy), max(ex.max(), sx),
                             max(ey.max(), sy))
         self.grid.ensure_contains(*self.changed_box, p.grid.growth_margin_m)
-        self.grid.integrate(sx, sy, ex, ey, hit[use], margins)
+        self.grid.integrate(sx, sy, ex, ey, returns, margins)
         self.scans += 1
         return None
 

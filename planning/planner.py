@@ -432,14 +432,11 @@ class GridPlanner:
             # it cannot turn here, a little further along its heading
             around = np.vstack([centre, (start_xy, target)])
             found = self._lattice_plan(grid, w, start, target, goal, prefix, around)
-            ahead_m = 0.0
-            while found is None and ahead_m < AHEAD_M - 1e-9:
-                ahead_m += AHEAD_STEP_M
-                leg = sg.line(*start, ahead_m, self.limits)
-                if math.isfinite(self.first_blocked_m(grid, (*prefix, leg))):
-                    break
-                found = self._lattice_plan(grid, w, sg.end_pose(leg), target, goal,
-                                           (*prefix, leg), around)
+            if found is None:
+                found, _ = self._along(
+                    grid, prefix, lambda m: sg.line(*start, m, self.limits), AHEAD_M,
+                    AHEAD_STEP_M, lambda pose, leg: self._lattice_plan(
+                        grid, w, pose, target, goal, leg, around))
             if found is None:
                 found = self._back_out(grid, w, start, target, goal, prefix, moved, around)
             if found is not None:
@@ -486,6 +483,22 @@ class GridPlanner:
                           f"goal then {len(walk) - 1} cells of boundary following", goal,
                           estimated_time_s(segs))
 
+    def _along(self, grid, prefix, leg_of, reach_m: float, step_m: float, plan_from
+               ) -> tuple[PlanResult | None, float]:
+        """``plan_from(pose, path)`` from points ``step_m`` apart along ``leg_of(metres)``
+        (a leg from the start), up to ``reach_m`` while the body fits on the leg: the first
+        path found and how far along it starts (m), or None."""
+        along_m = 0.0
+        while along_m < reach_m - 1e-9:
+            along_m += step_m
+            leg = (*prefix, leg_of(along_m))
+            if math.isfinite(self.first_blocked_m(grid, leg)):
+                break
+            found = plan_from(sg.end_pose(leg[-1]), leg)
+            if found is not None:
+                return found, along_m
+        return None, along_m
+
     def _back_out(self, grid, w, start, target, goal: Goal, prefix, moved: float,
                   around: np.ndarray) -> PlanResult | None:
         """Backwards along the heading, ``BACK_OUT_STEP_M`` at a time while the body fits,
@@ -494,22 +507,21 @@ class GridPlanner:
         res = grid.resolution_m
         limits = replace(self.limits, max_speed=min(self.limits.max_speed,
                                                     self.params.reverse_speed_mps))
-        back_m = 0.0
-        while back_m < BACK_OUT_M - 1e-9:
-            back_m += BACK_OUT_STEP_M
-            leg = (*prefix, sg.reverse_line(*start, back_m, limits))
-            if math.isfinite(self.first_blocked_m(grid, leg)):
-                return None
-            there = sg.end_pose(leg[-1])
+
+        def plan_from(there, leg):
             there_xy = ((there[0] - grid.origin_x) / res, (there[1] - grid.origin_y) / res)
             found = self._margin_ladder(grid, w, there, there_xy, target, goal, leg,
                                         moved).found
             if found is None:
                 found = self._lattice_plan(grid, w, there, target, goal, leg, around)
-            if found is not None:
-                return replace(found, detail=f"{found.detail}, after backing out "
-                                             f"{back_m:.2f} m")
-        return None
+            return found
+
+        found, back_m = self._along(grid, prefix,
+                                    lambda m: sg.reverse_line(*start, m, limits),
+                                    BACK_OUT_M, BACK_OUT_STEP_M, plan_from)
+        if found is None:
+            return None
+        return replace(found, detail=f"{found.detail}, after backing out {back_m:.2f} m")
 
     def _lattice_window(self, grid: CSpaceGrid, w: np.ndarray, cells: np.ndarray
                         ) -> tuple[CSpaceGrid, np.ndarray]:

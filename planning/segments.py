@@ -118,13 +118,15 @@ def is_straight(seg: PathSegment) -> bool:
     return seg.seg_type in (SegType.LINE, SegType.REVERSE_LINE)
 
 
-_KINDS = {SegType.REVERSE_LINE: 1, SegType.SPIN_IN_PLACE: 2}
+#: what the wheels do on a segment (:func:`motion_kind`)
+FORWARDS, BACKWARDS, SPINNING = 0, 1, 2
+_KINDS = {SegType.REVERSE_LINE: BACKWARDS, SegType.SPIN_IN_PLACE: SPINNING}
 
 
 def motion_kind(seg: PathSegment) -> int:
-    """What the wheels do on ``seg``: 0 drive forwards, 1 backwards, 2 spin. Between two
-    kinds the robot comes to rest."""
-    return _KINDS.get(seg.seg_type, 0)
+    """``FORWARDS``, ``BACKWARDS`` or ``SPINNING``: what the wheels do on ``seg``. Between
+    two kinds the robot comes to rest."""
+    return _KINDS.get(seg.seg_type, FORWARDS)
 
 
 def travel_heading(seg: PathSegment, psi: float) -> float:

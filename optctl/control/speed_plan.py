@@ -267,8 +267,7 @@ def motion_bounds(segments: Sequence[PathSegment]) -> list[tuple[int, int]]:
     out = []
     start = None
     for i, seg in enumerate(segments):
-        if start is not None and (seg.seg_type == SegType.SPIN_IN_PLACE
-                                  or motion_kind(seg) != motion_kind(segments[start])):
+        if start is not None and motion_kind(seg) != motion_kind(segments[start]):
             out.append((start, i - 1))
             start = None
         if seg.seg_type == SegType.SPIN_IN_PLACE:

@@ -100,8 +100,8 @@ class PathReference:
         lengths = np.array([s.length for s in self.segments])
         self.starts = np.concatenate([[0.0], np.cumsum(lengths)])
         self.kappa = np.array([s.curvature for s in self.segments])
-        self.is_spin = np.array([s.seg_type == SegType.SPIN_IN_PLACE for s in self.segments])
         self.kind = np.array([geometry.motion_kind(s) for s in self.segments])
+        self.is_spin = self.kind == geometry.SPINNING
         self._times: dict[tuple[int, float], np.ndarray] = {}  # dt·k over a horizon
 
     def build(self, state: CrawlerState, speed: float, accel: float, horizon: int,
